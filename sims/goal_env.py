@@ -1,0 +1,350 @@
+"""The one Gymnasium GoalEnv over both simulators (Gymnasium-Robotics style).
+
+- ``observation_space = Dict(observation, achieved_goal, desired_goal)``; ``obs_mode="rgb"`` gives
+  the task camera image (uint8 HxWx3), ``obs_mode="state"`` a privileged float vector
+  (end-effector position, finger opening, each object's position and wxyz quaternion).
+- Actions in [-1, 1]: ``ee_delta_xy`` moves the end-effector target by ``action * max_step`` in
+  the plane at ``ee_height``; ``ee_delta_xyz_gripper`` adds height and a gripper command
+  (> 0 opens). The target is clipped to ``robot.workspace`` and turned into joint targets by the
+  simulator-agnostic IK (``sims/kinematics.py``), so both backends get identical commands.
+- ``compute_reward`` is sparse (0 on success, -1 otherwise), vectorised over leading axes.
+  Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
+  goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.
+- The goal image is rendered at reset with the goal objects at their goals and the robot at its
+  start pose, before the episode's first state is set, so it never disturbs the episode.
+- Evaluation-only extras: :meth:`render_segmentation`, :attr:`camera` (intrinsics/extrinsics),
+  :meth:`get_state` / :meth:`set_state`, and privileged positions.
+- Hybrid mode (``render_sim``): physics in ``sim``, each rendered state copied into ``render_sim``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sims.backend import Backend, SimState
+from sims.camera import CameraModel
+from sims.kinematics import GRIPPER_DOWN, SerialChain, pose_matrix
+from sims.robot_assets import ARM_JOINTS, BASE_LINK, EE_LINK, FINGER_OPEN_M, panda_urdf
+from sims.sampling import Episode, sample_episode
+from sims.scene import Scene
+
+SIMULATORS = ("pybullet", "sapien")
+OBS_MODES = ("rgb", "state")
+IK_ITERATIONS_RESET = 200
+IK_ITERATIONS_STEP = 4
+
+
+def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
+    if sim == "pybullet":
+        from sims.pybullet_backend import PyBulletBackend
+
+        return PyBulletBackend(scene, image_size, robot_variant)
+    if sim == "sapien":
+        from sims.sapien_backend import SapienBackend
+
+        return SapienBackend(scene, image_size, robot_variant, **kwargs)
+    raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
+
+
+class ReplanGoalEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        scene: Scene,
+        sim: str = "pybullet",
+        obs_mode: str = "rgb",
+        image_size: int | tuple[int, int] | None = None,
+        render_sim: str | None = None,
+        robot_variant: str | None = None,
+        render_mode: str | None = "rgb_array",
+        sim_backend: str | None = None,
+    ):
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {', '.join(OBS_MODES)}")
+        if sim not in SIMULATORS:
+            raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
+        if render_sim is not None and render_sim not in SIMULATORS:
+            raise ValueError(f"unknown render simulator {render_sim!r}; choose one of {', '.join(SIMULATORS)}")
+        if isinstance(image_size, int):
+            image_size = (image_size, image_size)
+        self.scene, self.sim, self.obs_mode, self.render_mode = scene, sim, obs_mode, render_mode
+        extra = {"sim_backend": sim_backend} if sim_backend else {}
+        self.physics: Backend = make_backend(sim, scene, image_size, robot_variant, **(extra if sim == "sapien" else {}))
+        self.renderer: Backend = self.physics
+        if render_sim is not None and render_sim != sim:
+            self.renderer = make_backend(render_sim, scene, image_size, robot_variant,
+                                         **(extra if render_sim == "sapien" else {}))
+        self.render_sim = render_sim or sim
+        self._closed = False
+
+        self._chain = SerialChain(panda_urdf(robot_variant or scene.robot.variant), BASE_LINK, EE_LINK)
+        self._base = pose_matrix(scene.robot.base)
+        self._q_rest = np.array([scene.robot.init_qpos.get(n, 0.0) for n in ARM_JOINTS])
+        self._ws_low = np.array(scene.robot.workspace.low)
+        self._ws_high = np.array(scene.robot.workspace.high)
+
+        cam = self.physics.camera
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(scene.action_dim,), dtype=np.float32)
+        goal_len = len(scene.goal_targets) * scene.goal_dim_per_target
+        goal_space = spaces.Box(-np.inf, np.inf, shape=(goal_len,), dtype=np.float32)
+        if obs_mode == "rgb":
+            observation = spaces.Box(0, 255, shape=(cam.height, cam.width, 3), dtype=np.uint8)
+        else:
+            n = 4 + 7 * len(scene.movable_objects)
+            observation = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {"observation": observation, "achieved_goal": goal_space, "desired_goal": goal_space.__class__(
+                -np.inf, np.inf, shape=(goal_len,), dtype=np.float32)}
+        )
+        self.episode: Episode | None = None
+        self.goal_image: np.ndarray | None = None
+        self._ee_target = np.zeros(3)
+        self._gripper_open = scene.robot.gripper == "open"
+        self._elapsed = 0
+        self._ik_cache: dict[tuple, np.ndarray] = {}
+
+    # -- geometry helpers -----------------------------------------------------------------------
+    @property
+    def camera(self) -> CameraModel:
+        return self.renderer.camera
+
+    @property
+    def segmentation_labels(self) -> dict[str, int]:
+        return self.physics.labels
+
+    def _arm_ik(self, target: np.ndarray, q_init: np.ndarray, iterations: int) -> np.ndarray:
+        return self._chain.inverse(target, GRIPPER_DOWN, q_init, self._base, q_rest=self._q_rest, iterations=iterations)
+
+    def _finger(self) -> float:
+        return FINGER_OPEN_M if self._gripper_open else 0.0
+
+    def _robot_state_at(self, ee_xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = tuple(np.round(ee_xyz, 9))
+        if key not in self._ik_cache:  # the start pose repeats every episode
+            self._ik_cache[key] = self._arm_ik(ee_xyz, self._q_rest, IK_ITERATIONS_RESET)
+        q_arm = self._ik_cache[key]
+        q = np.concatenate([q_arm, [self._finger(), self._finger()]])
+        return q, q.copy()
+
+    def _start_ee(self) -> np.ndarray:
+        x, y = self.scene.robot.ee_start
+        return np.array([x, y, self.scene.robot.ee_height])
+
+    def _state_for(self, episode: Episode, at_goal: bool) -> SimState:
+        objects = {}
+        for name, pose in episode.objects.items():
+            objects[name] = np.array([*pose.position, *pose.quaternion_wxyz, 0, 0, 0, 0, 0, 0], dtype=np.float64)
+        ee = self._start_ee()
+        if at_goal:
+            if self.scene.goal.target == "ee":
+                ee = np.array([*episode.goal[0][:2], self.scene.robot.ee_height])
+            for (name, row) in zip(self.scene.goal_targets, episode.goal):
+                if name == "ee":
+                    continue
+                obj = self.scene.object(name)
+                z = row[2] if len(row) == 3 else obj.half_height
+                objects[name][:3] = [row[0], row[1], z]
+        q, targets = self._robot_state_at(ee)
+        return SimState(qpos=q, qvel=np.zeros_like(q), joint_targets=targets, objects=objects)
+
+    # -- gymnasium API --------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._check_open()
+        episode_seed = int(self.np_random.integers(2**31 - 1))
+        if options and "episode_seed" in options:
+            episode_seed = int(options["episode_seed"])
+        self.episode = sample_episode(self.scene, episode_seed)
+        # goal image first: objects at their goals, robot at its start (or goal) pose
+        self._set_all(self._state_for(self.episode, at_goal=True))
+        self.goal_image = self.renderer.render_rgb()
+        start = self._state_for(self.episode, at_goal=False)
+        self._set_all(start)
+        self._ee_target = self._start_ee()
+        self._gripper_open = self.scene.robot.gripper == "open"
+        self._elapsed = 0
+        obs = self._observation()
+        return obs, self._info(obs)
+
+    def _set_all(self, state: SimState) -> None:
+        self.physics.set_state(state)
+        if self.renderer is not self.physics:
+            self.renderer.set_state(state)
+
+    def step(self, action):
+        self._check_open()
+        if self.episode is None:
+            raise RuntimeError("call reset() before step()")
+        action = self._validated(action)
+        robot = self.scene.robot
+        delta = np.zeros(3)
+        delta[: 2] = action[:2] * robot.max_step
+        if robot.control == "ee_delta_xyz_gripper":
+            delta[2] = action[2] * robot.max_step
+            self._gripper_open = bool(action[3] > 0)
+        else:
+            self._ee_target[2] = robot.ee_height
+        self._ee_target = np.clip(self._ee_target + delta, self._ws_low, self._ws_high)
+        q_now = self.physics.get_state().qpos
+        q_arm = self._arm_ik(self._ee_target, q_now[:7], IK_ITERATIONS_STEP)
+        self.physics.set_joint_targets(np.concatenate([q_arm, [self._finger(), self._finger()]]))
+        self.physics.step(self.scene.physics.substeps)
+        self._elapsed += 1
+        obs = self._observation()
+        info = self._info(obs)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        truncated = self._elapsed >= self.scene.horizon
+        return obs, reward, False, truncated, info
+
+    def _validated(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {a.shape}; task {self.scene.name!r} takes shape {self.action_space.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action contains NaN or infinity: {a.tolist()}")
+        if np.any(a < -1.0 - 1e-6) or np.any(a > 1.0 + 1e-6):
+            raise ValueError(f"action {a.tolist()} is outside the action space [-1, 1]")
+        return a
+
+    # -- goals and rewards ----------------------------------------------------------------------
+    def achieved_goal(self) -> np.ndarray:
+        rows = []
+        state = self.physics.get_state()
+        d = self.scene.goal_dim_per_target
+        for name in self.scene.goal_targets:
+            pos = self.physics.ee_position() if name == "ee" else state.objects[name][:3]
+            rows.append(pos[:d])
+        return np.concatenate(rows).astype(np.float32)
+
+    def _distances(self, achieved_goal, desired_goal):
+        d = self.scene.goal_dim_per_target
+        a = np.asarray(achieved_goal, dtype=np.float64)
+        g = np.asarray(desired_goal, dtype=np.float64)
+        a = a.reshape(*a.shape[:-1], -1, d)
+        g = g.reshape(*g.shape[:-1], -1, d)
+        planar = np.linalg.norm(a[..., :2] - g[..., :2], axis=-1)
+        height = np.abs(a[..., 2] - g[..., 2]) if d == 3 else np.zeros_like(planar)
+        return planar, height
+
+    def goal_reached(self, achieved_goal, desired_goal) -> np.ndarray:
+        planar, height = self._distances(achieved_goal, desired_goal)
+        ok = (planar < self.scene.goal.success_radius) & (height < self.scene.goal.z_tolerance)
+        return np.all(ok, axis=-1)
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        """Sparse goal reward: 0 when every target is at its goal, -1 otherwise (vectorised)."""
+        return self.goal_reached(achieved_goal, desired_goal).astype(np.float32) - 1.0
+
+    def compute_terminated(self, achieved_goal, desired_goal, info):
+        return np.zeros(np.asarray(achieved_goal).shape[:-1], dtype=bool)
+
+    def compute_truncated(self, achieved_goal, desired_goal, info):
+        return np.full(np.asarray(achieved_goal).shape[:-1], self._elapsed >= self.scene.horizon)
+
+    def _info(self, obs) -> dict:
+        planar, _ = self._distances(obs["achieved_goal"], obs["desired_goal"])
+        return {
+            "is_success": bool(self.goal_reached(obs["achieved_goal"], obs["desired_goal"])),
+            "object_goal_distance": float(np.max(planar)),
+            "elapsed_steps": self._elapsed,
+        }
+
+    # -- observations ---------------------------------------------------------------------------
+    def _observation(self) -> dict:
+        if self.obs_mode == "rgb":
+            observation = self.render_rgb()
+        else:
+            observation = self.state_vector()
+        return {
+            "observation": observation,
+            "achieved_goal": self.achieved_goal(),
+            "desired_goal": self.episode.flat_goal.copy(),
+        }
+
+    def state_vector(self) -> np.ndarray:
+        state = self.physics.get_state()
+        parts = [self.physics.ee_position(), [state.qpos[7] + state.qpos[8]]]
+        for obj in self.scene.movable_objects:
+            parts.append(state.objects[obj.name][:7])
+        return np.concatenate(parts).astype(np.float32)
+
+    def _sync_renderer(self) -> None:
+        if self.renderer is not self.physics:
+            self.renderer.set_state(self.physics.get_state())
+
+    def render_rgb(self) -> np.ndarray:
+        self._sync_renderer()
+        return self.renderer.render_rgb()
+
+    def render_segmentation(self) -> np.ndarray:
+        """Ground-truth segmentation (evaluation only), ids from ``segmentation_labels``."""
+        self._sync_renderer()
+        return self.renderer.render_segmentation()
+
+    def render(self):
+        return self.render_rgb()
+
+    # -- privileged access (evaluation, scripted experts) ---------------------------------------
+    def get_state(self) -> SimState:
+        return self.physics.get_state()
+
+    def set_state(self, state: SimState) -> None:
+        self._set_all(state)
+
+    def get_env_state(self) -> dict:
+        """Everything needed to resume this episode exactly: simulator state + controller state."""
+        return {
+            "sim": self.physics.get_state().as_dict(),
+            "ee_target": self._ee_target.tolist(),
+            "gripper_open": self._gripper_open,
+            "elapsed": self._elapsed,
+        }
+
+    def set_env_state(self, env_state: dict) -> None:
+        self._set_all(SimState.from_dict(env_state["sim"]))
+        self._ee_target = np.asarray(env_state["ee_target"], dtype=np.float64)
+        self._gripper_open = bool(env_state["gripper_open"])
+        self._elapsed = int(env_state["elapsed"])
+
+    def ee_position(self) -> np.ndarray:
+        return self.physics.ee_position()
+
+    def object_position(self, name: str) -> np.ndarray:
+        return self.physics.get_state().objects[name][:3].copy()
+
+    @property
+    def ee_target(self) -> np.ndarray:
+        return self._ee_target.copy()
+
+    @property
+    def elapsed_steps(self) -> int:
+        return self._elapsed
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def _check_open(self):
+        if self._closed:
+            raise RuntimeError("this environment is closed; make a new one with sims.make(...)")
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        if self.renderer is not self.physics:
+            self.renderer.close()
+        self.physics.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def yaw_of(quaternion_wxyz) -> float:
+    w, x, y, z = quaternion_wxyz
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

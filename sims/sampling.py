@@ -1,0 +1,128 @@
+"""Episode sampling, in simulator-agnostic code: the same seed gives the same scene everywhere.
+
+An :class:`Episode` holds everything a backend needs to reset: each object's pose and the goal
+(one position per goal target). Rules, all enforced by rejection sampling:
+
+- objects do not overlap each other or the obstacles (footprints plus a 1 cm clearance);
+- goals are never inside an obstacle (inflated by the object's footprint), lie at least
+  ``goal.min_start_distance`` from the object's start, and with ``goal.must_go_around_obstacle``
+  the straight segment from start to goal crosses an obstacle, so a greedy push cannot succeed;
+- ``on:`` placements put the goal on top of a fixed object (pick_place: cube on its base).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sims.scene import Sampler, Scene
+
+CLEARANCE_M = 0.01
+MAX_TRIES = 10_000
+
+
+class SamplingError(RuntimeError):
+    """No valid episode found: the task's regions are too tight for its rules."""
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    position: tuple[float, float, float]
+    quaternion_wxyz: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Episode:
+    seed: int
+    objects: dict[str, ObjectPose]
+    goal: np.ndarray = field(repr=False)  # (n_targets, goal_dim)
+
+    @property
+    def flat_goal(self) -> np.ndarray:
+        return self.goal.reshape(-1).astype(np.float32)
+
+
+def _yaw_quaternion(yaw_rad: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+
+
+def _draw_xy(rng: np.random.Generator, sampler: Sampler) -> tuple[float, float]:
+    lo, hi = np.array(sampler.uniform.low), np.array(sampler.uniform.high)
+    x, y = lo + (hi - lo) * rng.random(2)
+    return float(x), float(y)
+
+
+def _segment_blocked(scene: Scene, a, b, margin: float) -> bool:
+    """Does the straight segment a->b (planar) pass through an obstacle inflated by margin?"""
+    n = max(2, int(math.dist(a, b) / 0.005))
+    for t in np.linspace(0.0, 1.0, n):
+        x, y = a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t
+        if any(o.contains_xy(x, y, margin) for o in scene.obstacles):
+            return True
+    return False
+
+
+def _free(scene: Scene, x, y, radius, placed: dict[str, tuple[float, float, float]]) -> bool:
+    if any(o.contains_xy(x, y, radius + CLEARANCE_M) for o in scene.obstacles):
+        return False
+    return all(math.hypot(x - px, y - py) >= radius + pr + CLEARANCE_M for px, py, pr in placed.values())
+
+
+def sample_episode(scene: Scene, seed: int) -> Episode:
+    """The episode of ``seed``: initial object poses and the goal. Deterministic, sim-agnostic."""
+    rng = np.random.default_rng(seed)
+    placed: dict[str, tuple[float, float, float]] = {}  # name -> (x, y, footprint radius)
+    poses: dict[str, ObjectPose] = {}
+    # Fixed objects first (bases), then movable ones, so movables avoid the bases.
+    ordered = sorted(scene.objects, key=lambda o: not o.fixed)
+    ee_xy = scene.robot.ee_start
+    for obj in ordered:
+        for _ in range(MAX_TRIES):
+            x, y = _draw_xy(rng, obj.init)
+            yaw = math.radians(obj.init.yaw_deg[0] + (obj.init.yaw_deg[1] - obj.init.yaw_deg[0]) * rng.random())
+            clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + 0.03
+            if clear_of_ee and _free(scene, x, y, obj.footprint_radius, placed):
+                break
+        else:
+            raise SamplingError(f"task {scene.name!r}: no free spot for object {obj.name!r} after {MAX_TRIES} tries")
+        placed[obj.name] = (x, y, obj.footprint_radius)
+        poses[obj.name] = ObjectPose((x, y, obj.half_height), _yaw_quaternion(yaw))
+
+    goal_rows = []
+    if scene.goal.target == "ee":
+        goal_rows.append(_sample_ee_goal(scene, rng))
+    for placement in scene.goal.placements:
+        obj = scene.object(placement.object)
+        start = poses[obj.name].position
+        if placement.on is not None:
+            base = scene.object(placement.on)
+            bx, by, bz = poses[base.name].position
+            row = [bx, by, bz + base.half_height + obj.half_height]
+        else:
+            for _ in range(MAX_TRIES):
+                gx, gy = _draw_xy(rng, placement.sample)
+                if any(o.contains_xy(gx, gy, obj.footprint_radius + CLEARANCE_M) for o in scene.obstacles):
+                    continue
+                if math.hypot(gx - start[0], gy - start[1]) < scene.goal.min_start_distance:
+                    continue
+                if scene.goal.must_go_around_obstacle and not _segment_blocked(
+                    scene, start[:2], (gx, gy), obj.footprint_radius
+                ):
+                    continue
+                break
+            else:
+                raise SamplingError(f"task {scene.name!r}: no valid goal for {obj.name!r} after {MAX_TRIES} tries")
+            row = [gx, gy, obj.half_height]
+        goal_rows.append(row[: scene.goal_dim_per_target])
+    return Episode(seed=seed, objects=poses, goal=np.array(goal_rows, dtype=np.float64))
+
+
+def _sample_ee_goal(scene: Scene, rng: np.random.Generator) -> list[float]:
+    for _ in range(MAX_TRIES):
+        gx, gy = _draw_xy(rng, scene.goal.ee_sample)
+        far_enough = math.hypot(gx - scene.robot.ee_start[0], gy - scene.robot.ee_start[1]) >= scene.goal.min_start_distance
+        if far_enough and not any(o.contains_xy(gx, gy, 0.03) for o in scene.obstacles):
+            return [gx, gy, scene.robot.ee_height][: scene.goal_dim_per_target]
+    raise SamplingError(f"task {scene.name!r}: no valid end-effector goal after {MAX_TRIES} tries")
