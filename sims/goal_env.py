@@ -35,7 +35,7 @@ from sims.scene import Scene
 SIMULATORS = ("pybullet", "sapien")
 OBS_MODES = ("rgb", "state")
 IK_ITERATIONS_RESET = 200
-IK_ITERATIONS_STEP = 4
+IK_ITERATIONS_STEP = 2  # warm-started from the previous command, which is <= max_step away
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
@@ -107,6 +107,7 @@ class ReplanGoalEnv(gym.Env):
         self._gripper_open = scene.robot.gripper == "open"
         self._elapsed = 0
         self._ik_cache: dict[tuple, np.ndarray] = {}
+        self._q_command = self._q_rest.copy()
 
     # -- geometry helpers -----------------------------------------------------------------------
     @property
@@ -172,6 +173,7 @@ class ReplanGoalEnv(gym.Env):
         return obs, self._info(obs)
 
     def _set_all(self, state: SimState) -> None:
+        self._q_command = np.asarray(state.joint_targets[:7], dtype=np.float64).copy()
         self.physics.set_state(state)
         if self.renderer is not self.physics:
             self.renderer.set_state(state)
@@ -190,9 +192,8 @@ class ReplanGoalEnv(gym.Env):
         else:
             self._ee_target[2] = robot.ee_height
         self._ee_target = np.clip(self._ee_target + delta, self._ws_low, self._ws_high)
-        q_now = self.physics.get_state().qpos
-        q_arm = self._arm_ik(self._ee_target, q_now[:7], IK_ITERATIONS_STEP)
-        self.physics.set_joint_targets(np.concatenate([q_arm, [self._finger(), self._finger()]]))
+        self._q_command = self._arm_ik(self._ee_target, self._q_command, IK_ITERATIONS_STEP)
+        self.physics.set_joint_targets(np.concatenate([self._q_command, [self._finger(), self._finger()]]))
         self.physics.step(self.scene.physics.substeps)
         self._elapsed += 1
         obs = self._observation()
@@ -214,10 +215,9 @@ class ReplanGoalEnv(gym.Env):
     # -- goals and rewards ----------------------------------------------------------------------
     def achieved_goal(self) -> np.ndarray:
         rows = []
-        state = self.physics.get_state()
         d = self.scene.goal_dim_per_target
         for name in self.scene.goal_targets:
-            pos = self.physics.ee_position() if name == "ee" else state.objects[name][:3]
+            pos = self.physics.ee_position() if name == "ee" else self.physics.object_position(name)
             rows.append(pos[:d])
         return np.concatenate(rows).astype(np.float32)
 
@@ -315,7 +315,7 @@ class ReplanGoalEnv(gym.Env):
         return self.physics.ee_position()
 
     def object_position(self, name: str) -> np.ndarray:
-        return self.physics.get_state().objects[name][:3].copy()
+        return self.physics.object_position(name)
 
     @property
     def ee_target(self) -> np.ndarray:

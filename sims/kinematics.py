@@ -16,6 +16,11 @@ from pathlib import Path
 import numpy as np
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross is generic over axes and ~10x slower for one pair of 3-vectors (hot path: every step)
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.array(
@@ -102,7 +107,7 @@ class SerialChain:
         J = np.zeros((6, len(self.active)))
         for i, (F, j) in enumerate(zip(frames, self.active)):
             w = F[:3, :3] @ j.axis
-            J[:3, i] = np.cross(w, tip[:3, 3] - F[:3, 3])
+            J[:3, i] = _cross(w, tip[:3, 3] - F[:3, 3])
             J[3:, i] = w
         return tip, J
 

@@ -70,7 +70,7 @@ class PyBulletBackend(Backend):
             lightDirection=[-d for d in light.direction],  # TinyRenderer points *towards* the light
             lightColor=list(light.color),
             lightAmbientCoeff=float(np.mean(scene.lighting.ambient)),
-            lightDiffuseCoeff=0.6,
+            lightDiffuseCoeff=1.0,
             lightSpecularCoeff=0.05,
             shadow=0,
         )
@@ -149,6 +149,9 @@ class PyBulletBackend(Backend):
     def step(self, substeps: int) -> None:
         for _ in range(substeps):
             self._client.stepSimulation()
+
+    def object_position(self, name: str) -> np.ndarray:
+        return np.array(self._client.getBasePositionAndOrientation(self.bodies[name])[0])
 
     def ee_position(self) -> np.ndarray:
         return np.array(self._client.getLinkState(self.bodies["robot"], self._ee_link, computeForwardKinematics=1)[4])

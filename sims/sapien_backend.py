@@ -13,6 +13,8 @@ Choices that keep it comparable with the PyBullet backend:
   obstacles and robot get the mean object friction and each object its own ``friction``;
 - ManiSkill disables gravity on the robot links (its "balance passive force"); Bullet's position
   motors hold the arm against gravity, so both arms track the targets;
+- colours are sRGB in the task file and converted to SAPIEN's linear shading space; light
+  intensities are used as given (PyBullet: diffuse coefficient 1, ambient = mean ambient);
 - CPU simulation (``physx_cpu``) here; ``sim_backend="physx_cuda"`` where a GPU exists.
 """
 
@@ -148,7 +150,7 @@ class SceneTaskEnv(BaseEnv):
     def _build(self, name, shape, dims, rgba, friction, mass, pose, body_type):
         builder = self.scene.create_actor_builder()
         material = sapien.physx.PhysxMaterial(friction, friction, 0.0)
-        visual = sapien.render.RenderMaterial(base_color=list(rgba))
+        visual = sapien.render.RenderMaterial(base_color=_srgb_to_linear(rgba))
         if shape == "box":
             volume = 8 * np.prod(dims["half_size"])
             density = (mass / volume) if mass else 1000.0
@@ -192,6 +194,11 @@ class SceneTaskEnv(BaseEnv):
         return {}
 
 
+def _srgb_to_linear(rgba) -> list[float]:
+    """Task colours are sRGB (as PyBullet shows them); SAPIEN shades in linear space."""
+    return [((c / 12.92) if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4) for c in rgba[:3]] + [rgba[3]]
+
+
 def _dims(body) -> dict:
     if body.shape == "box":
         return {"half_size": list(body.half_size)}
@@ -232,6 +239,10 @@ class SapienBackend(Backend):
         self._sensor = env._sensors[CAMERA_UID]
         self._targets = np.zeros(len(JOINT_NAMES))
         self._label_lookup = self._segmentation_lookup()
+        # pd_joint_pos without interpolation does nothing between substeps: skip the hook then
+        self._interpolating = any(
+            getattr(c.config, "interpolate", False) for c in env.agent.controller.controllers.values()
+        )
 
     def _segmentation_lookup(self) -> np.ndarray:
         env = self._env
@@ -288,8 +299,12 @@ class SapienBackend(Backend):
     def step(self, substeps: int) -> None:
         env = self._env
         for _ in range(substeps):
-            env.agent.before_simulation_step()
+            if self._interpolating:
+                env.agent.before_simulation_step()
             env.scene.step()
+
+    def object_position(self, name: str) -> np.ndarray:
+        return self._env.bodies[name].pose.p[0].numpy().astype(np.float64)
 
     def ee_position(self) -> np.ndarray:
         return self._ee.pose.p[0].cpu().numpy().astype(np.float64)

@@ -27,4 +27,4 @@ camera: {position: [-0.05, 0.0, 0.9], look_at: [-0.05, 0.0, 0.0], up: [1.0, 0.0,
          width: 64, height: 64}
 lighting:
   ambient: [0.45, 0.45, 0.45]
-  directional: [{direction: [0.2, 0.3, -1.0], color: [1.0, 1.0, 1.0]}]
+  directional: [{direction: [0.2, 0.3, -1.0], color: [0.6, 0.6, 0.6]}]

@@ -1,0 +1,253 @@
+"""The ``replan-bench`` command line.
+
+    replan-bench tasks                                   list every task file with its description
+    replan-bench validate tasks/my_task.yaml             schema + both backends can build it
+    replan-bench render --task pusher_1 --sim both --out scene.png
+    replan-bench rollout --task pusher_1 --sim sapien --policy scripted --episodes 10 --video out.mp4
+
+User errors (a malformed task file, an unknown task or simulator, a bad option) print one line
+saying what is wrong and how to fix it, and exit with status 2; no traceback. Output files are
+written atomically, so an interrupted command never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with the user's input; printed as one line, exit status 2."""
+
+
+@contextmanager
+def atomic_path(final: Path):
+    """Yield a temporary path next to ``final``; move it into place only on success."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.stem}.", suffix=final.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, final)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# ----------------------------------------------------------------------------------------------
+def cmd_tasks(args) -> int:
+    from sims.tasks import load_task, task_files
+
+    rows = []
+    for name, path in task_files().items():
+        try:
+            scene = load_task(path)
+            rows.append((name, scene.robot.control, str(scene.horizon), scene.description))
+        except ValueError as exc:
+            rows.append((name, "-", "-", f"INVALID: {exc}"))
+    width = max(len(r[0]) for r in rows) if rows else 4
+    print(f"{'task':<{width}}  {'control':<20} {'horizon':>7}  description")
+    for name, control, horizon, description in rows:
+        print(f"{name:<{width}}  {control:<20} {horizon:>7}  {description}")
+    return 0
+
+
+def cmd_validate(args) -> int:
+    import sims
+    from sims.sampling import sample_episode
+    from sims.scene import load_scene
+
+    sims_to_check = list(sims.SIMULATORS) if args.sim == "both" else [args.sim]
+    for path in args.paths:
+        scene = load_scene(path)  # SceneError -> exit 2
+        for seed in range(args.episodes):
+            sample_episode(scene, seed)
+        print(f"{path}: schema OK ({scene.name}: {len(scene.objects)} objects, {len(scene.obstacles)} obstacles); "
+              f"{args.episodes} episodes sample")
+        for sim in sims_to_check:
+            env = sims.make(scene, sim=sim, obs_mode="rgb")
+            try:
+                env.reset(seed=0)
+                env.step(env.action_space.sample() * 0)
+            finally:
+                env.close()
+            print(f"{path}: {sim} builds, resets and steps OK")
+    return 0
+
+
+def _upscale(img, size: int = 256):
+    import numpy as np
+
+    factor = max(1, size // img.shape[0])
+    return np.kron(img, np.ones((factor, factor, 1), dtype=img.dtype))
+
+
+def cmd_render(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import sims
+
+    sim_list = list(sims.SIMULATORS) if args.sim == "both" else [args.sim]
+    _check_sims(sim_list)
+    panels = []
+    for sim in sim_list:
+        env = sims.make(args.task, sim=sim, obs_mode="rgb", image_size=args.size)
+        try:
+            obs, _ = env.reset(seed=args.seed)
+            panels.append((sim, obs["observation"], env.goal_image))
+        finally:
+            env.close()
+    fig, axes = plt.subplots(len(panels), 2, figsize=(6, 3 * len(panels)), squeeze=False)
+    for row, (sim, image, goal) in enumerate(panels):
+        for col, (title, img) in enumerate(((f"{sim}: camera", image), (f"{sim}: goal", goal))):
+            axes[row][col].imshow(img, interpolation="nearest")
+            axes[row][col].set_title(f"{title} (seed {args.seed})", fontsize=9)
+            axes[row][col].axis("off")
+    fig.tight_layout()
+    out = Path(args.out)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format=out.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    print(f"wrote {out} ({', '.join(sim_list)}; task {args.task}, seed {args.seed}, {args.size}x{args.size})")
+    return 0
+
+
+def cmd_rollout(args) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    import sims
+    from sims.experts import expert_for
+
+    _check_sims([args.sim])
+    env = sims.make(args.task, sim=args.sim, obs_mode="rgb", image_size=args.size)
+    rng = np.random.default_rng(args.seed)
+    frames = []
+    results = []
+    try:
+        policy = expert_for(env) if args.policy == "scripted" else None
+        for episode in tqdm(range(args.episodes), desc=f"{args.task} / {args.sim} / {args.policy}", unit="ep",
+                            file=sys.stderr):
+            obs, info = env.reset(seed=args.seed + episode)
+            if policy is not None and hasattr(policy, "reset"):
+                policy.reset()
+            record = args.video is not None and episode < args.video_episodes
+            steps = 0
+            while True:
+                if record:
+                    frames.append(np.concatenate([_upscale(obs["observation"]), _upscale(env.goal_image)], axis=1))
+                if policy is None:
+                    action = rng.uniform(-1, 1, size=env.action_space.shape).astype(np.float32)
+                else:
+                    action = policy(obs)
+                obs, reward, terminated, truncated, info = env.step(action)
+                steps += 1
+                if terminated or truncated:
+                    break
+            results.append((args.seed + episode, bool(info["is_success"]), info["object_goal_distance"], steps))
+    finally:
+        env.close()
+    print(f"\n{'seed':>6} {'success':>8} {'final distance (m)':>19} {'steps':>6}")
+    for seed, success, distance, steps in results:
+        print(f"{seed:>6} {'yes' if success else 'no':>8} {distance:>19.4f} {steps:>6}")
+    rate = 100.0 * sum(r[1] for r in results) / len(results)
+    mean_distance = float(np.mean([r[2] for r in results]))
+    print(f"\n{args.task} / {args.sim} / {args.policy}: success {rate:.1f}% over {len(results)} episodes, "
+          f"mean final distance {mean_distance:.4f} m")
+    if args.video is not None and frames:
+        import imageio.v2 as imageio
+
+        out = Path(args.video)
+        with atomic_path(out) as tmp:
+            imageio.mimwrite(tmp, frames, fps=20, format="FFMPEG" if out.suffix == ".mp4" else None, macro_block_size=1)
+        print(f"wrote {out} ({len(frames)} frames: camera | goal)")
+    return 0
+
+
+def _check_sims(sim_list):
+    import sims
+
+    for sim in sim_list:
+        if sim not in sims.SIMULATORS:
+            raise UserError(f"unknown simulator {sim!r}; choose one of {', '.join(sims.SIMULATORS)} (or 'both')")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+
+# ----------------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # exit 2 with one line, like every other user error
+        self.print_usage(sys.stderr)
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="replan-bench", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("tasks", help="list every task file with a one-line description")
+    p.set_defaults(func=cmd_tasks)
+
+    p = sub.add_parser("validate", help="check task files against the schema and both backends")
+    p.add_argument("paths", nargs="+", help="task YAML files")
+    p.add_argument("--sim", default="both", choices=["pybullet", "sapien", "both"])
+    p.add_argument("--episodes", type=_positive_int, default=30, help="seeds to sample (checks the sampling rules)")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("render", help="write the camera image and the goal image for one seed")
+    p.add_argument("--task", required=True, help="task name (see `replan-bench tasks`) or YAML path")
+    p.add_argument("--sim", default="both", help="pybullet, sapien or both")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=int, default=64, choices=[64, 128], help="image size in pixels")
+    p.add_argument("--out", default="scene.png")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("rollout", help="run episodes with a scripted or random policy")
+    p.add_argument("--task", required=True)
+    p.add_argument("--sim", default="pybullet")
+    p.add_argument("--policy", default="scripted", choices=["scripted", "random"])
+    p.add_argument("--episodes", type=_positive_int, default=10)
+    p.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
+    p.add_argument("--size", type=int, default=64, choices=[64, 128])
+    p.add_argument("--video", default=None, help="write a video (camera | goal) of the first episodes here")
+    p.add_argument("--video-episodes", type=_positive_int, default=3)
+    p.set_defaults(func=cmd_rollout)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sims.scene import SceneError
+    from sims.tasks import UnknownTaskError
+
+    try:
+        return args.func(args)
+    except (SceneError, UnknownTaskError, UserError) as exc:
+        print(f"replan-bench: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("replan-bench: interrupted; nothing half-written was kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
