@@ -174,6 +174,69 @@ def cmd_rollout(args) -> int:
     return 0
 
 
+def cmd_experts(args) -> int:
+    """Scripted experts' success over seeded episodes, per task and simulator -> Markdown table."""
+    import datetime
+    import json
+    import platform
+    from importlib.metadata import version
+
+    from tqdm import tqdm
+
+    import sims
+    from sims.experts import evaluate_expert, expert_for
+
+    task_list = args.tasks or sims.task_names()
+    sim_list = args.sims or list(sims.SIMULATORS)
+    _check_sims(sim_list)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    rows = []
+    with tqdm(total=len(task_list) * len(sim_list) * len(seeds), desc="expert episodes", unit="ep",
+              file=sys.stderr) as bar:
+        for task in task_list:
+            for sim in sim_list:
+                env = sims.make(task, sim=sim, obs_mode="state")
+                try:
+                    results = evaluate_expert(env, seeds, policy=expert_for(env), on_episode=lambda _: bar.update())
+                finally:
+                    env.close()
+                rate = 100.0 * sum(r["success"] for r in results) / len(results)
+                mean_distance = sum(r["final_distance"] for r in results) / len(results)
+                rows.append({"task": task, "sim": sim, "episodes": len(results), "success_pct": rate,
+                             "mean_final_distance_m": mean_distance})
+    stamp = datetime.date.today().isoformat()
+    header = (f"Scripted experts, {args.episodes} seeded episodes (seeds {seeds[0]}-{seeds[-1]}) per task and "
+              f"simulator; generated {stamp} on {platform.machine()} ({os.cpu_count()} cores) by "
+              f"`replan-bench experts --episodes {args.episodes}` "
+              f"(pybullet {version('pybullet')}, sapien {version('sapien')}, mani-skill {version('mani-skill')}).")
+    lines = [header, "", "| task | simulator | episodes | success | mean final distance (m) |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['task']} | {r['sim']} | {r['episodes']} | {r['success_pct']:.1f}% | "
+                     f"{r['mean_final_distance_m']:.4f} |")
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        out = Path(args.out)
+        with atomic_path(out) as tmp:
+            tmp.write_text(json.dumps({"generated": stamp, "rows": rows}, indent=2))
+        print(f"wrote {out}")
+    if args.update_readme:
+        _replace_section(Path(args.update_readme), "experts", table)
+        print(f"updated the experts table in {args.update_readme}")
+    return 0
+
+
+def _replace_section(path: Path, name: str, body: str) -> None:
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    text = path.read_text()
+    if begin not in text or end not in text:
+        raise UserError(f"{path} has no '{begin}' ... '{end}' markers to replace")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    with atomic_path(path) as tmp:
+        tmp.write_text(f"{head}{begin}\n{body}\n{end}{tail}")
+
+
 def _check_sims(sim_list):
     import sims
 
@@ -231,6 +294,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", default=None, help="write a video (camera | goal) of the first episodes here")
     p.add_argument("--video-episodes", type=_positive_int, default=3)
     p.set_defaults(func=cmd_rollout)
+
+    p = sub.add_parser("experts", help="success of the scripted experts per task and simulator")
+    p.add_argument("--tasks", nargs="*", default=None, help="default: every task")
+    p.add_argument("--sims", nargs="*", default=None, help="default: pybullet sapien")
+    p.add_argument("--episodes", type=_positive_int, default=30)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="also write the numbers as JSON here")
+    p.add_argument("--update-readme", default=None, metavar="README.md",
+                   help="replace the table between <!-- experts:begin/end --> markers")
+    p.set_defaults(func=cmd_experts)
     return parser
 
 
