@@ -35,7 +35,9 @@ from sims.scene import Scene
 SIMULATORS = ("pybullet", "sapien")
 OBS_MODES = ("rgb", "state")
 IK_ITERATIONS_RESET = 200
-IK_ITERATIONS_STEP = 2  # warm-started from the previous command, which is <= max_step away
+# One damped-least-squares step a control step: warm-started from the previous command, which is
+# at most max_step away, and any residual is corrected on the next step (tracking, not solving).
+IK_ITERATIONS_STEP = 1
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
@@ -91,15 +93,17 @@ class ReplanGoalEnv(gym.Env):
         cam = self.physics.camera
         self.action_space = spaces.Box(-1.0, 1.0, shape=(scene.action_dim,), dtype=np.float32)
         goal_len = len(scene.goal_targets) * scene.goal_dim_per_target
-        goal_space = spaces.Box(-np.inf, np.inf, shape=(goal_len,), dtype=np.float32)
         if obs_mode == "rgb":
             observation = spaces.Box(0, 255, shape=(cam.height, cam.width, 3), dtype=np.uint8)
         else:
             n = 4 + 7 * len(scene.movable_objects)
             observation = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
         self.observation_space = spaces.Dict(
-            {"observation": observation, "achieved_goal": goal_space, "desired_goal": goal_space.__class__(
-                -np.inf, np.inf, shape=(goal_len,), dtype=np.float32)}
+            {
+                "observation": observation,
+                "achieved_goal": spaces.Box(-np.inf, np.inf, shape=(goal_len,), dtype=np.float32),
+                "desired_goal": spaces.Box(-np.inf, np.inf, shape=(goal_len,), dtype=np.float32),
+            }
         )
         self.episode: Episode | None = None
         self.goal_image: np.ndarray | None = None

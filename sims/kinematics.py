@@ -53,6 +53,10 @@ class _Joint:
     lower: float
     upper: float
 
+    @property
+    def is_z_axis(self) -> bool:
+        return self.axis[0] == 0.0 and self.axis[1] == 0.0 and self.axis[2] == 1.0
+
 
 class SerialChain:
     """The joints from ``base_link`` to ``tip_link`` of a URDF, for FK, Jacobians and IK."""
@@ -94,10 +98,17 @@ class SerialChain:
         for j in self.joints:
             T = T @ j.origin
             if j.kind == "revolute":
-                frames.append(T.copy())
-                R = np.eye(4)
-                R[:3, :3] = _axis_angle(j.axis, q[qi])
-                T = T @ R
+                frames.append(T)
+                c, s = np.cos(q[qi]), np.sin(q[qi])
+                if j.is_z_axis:  # every Panda joint: a rotation about local z is two column mixes
+                    T = T.copy()
+                    x_col, y_col = T[:3, 0].copy(), T[:3, 1].copy()
+                    T[:3, 0] = c * x_col + s * y_col
+                    T[:3, 1] = -s * x_col + c * y_col
+                else:
+                    R = np.eye(4)
+                    R[:3, :3] = _axis_angle(j.axis, q[qi])
+                    T = T @ R
                 qi += 1
         return T, frames
 

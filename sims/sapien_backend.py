@@ -37,6 +37,9 @@ from sims.robot_assets import EE_LINK, panda_urdf
 from sims.scene import Scene
 
 CAMERA_UID = "task_camera"
+ARM_STIFFNESS = 1e5
+ARM_DAMPING = 1e3
+ARM_FORCE_LIMIT_N = 100.0  # as the PyBullet backend's motors
 # Rotates SAPIEN's x-aligned cylinders so their axis is world z.
 _CYLINDER_UPRIGHT = sapien.Pose(q=[math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0])
 
@@ -54,6 +57,12 @@ def _agent_class(variant: str) -> str:
                 "ee_link_name": EE_LINK,
                 "urdf_config": dict(),
                 "keyframes": dict(),
+                # Stiff drives, light damping: ManiSkill's defaults (1e3 / 1e2) lag ~13 mm behind a
+                # target moving at max_step per step, where Bullet's position motors track to ~1 mm;
+                # 1e5 / 1e3 tracks to ~0.4 mm (measured on `reach` with random actions).
+                "arm_stiffness": ARM_STIFFNESS,
+                "arm_damping": ARM_DAMPING,
+                "arm_force_limit": ARM_FORCE_LIMIT_N,
             },
         )
         register_agent()(cls)
@@ -239,6 +248,8 @@ class SapienBackend(Backend):
         self._sensor = env._sensors[CAMERA_UID]
         self._targets = np.zeros(len(JOINT_NAMES))
         self._label_lookup = self._segmentation_lookup()
+        joints = {j.name: j for j in self._robot.get_active_joints()}
+        self._physx_joints = None if env.gpu_sim_enabled else [joints[n]._objs[0] for n in JOINT_NAMES]
         # pd_joint_pos without interpolation does nothing between substeps: skip the hook then
         self._interpolating = any(
             getattr(c.config, "interpolate", False) for c in env.agent.controller.controllers.values()
@@ -292,6 +303,11 @@ class SapienBackend(Backend):
 
     def set_joint_targets(self, targets: np.ndarray) -> None:
         self._targets = np.asarray(targets, dtype=np.float64).copy()
+        if self._physx_joints is not None:
+            # CPU PhysX: set the drives directly; ManiSkill's controller path costs ~0.4 ms a step
+            for joint, target in zip(self._physx_joints, self._targets):
+                joint.set_drive_target(float(target))
+            return
         # pd_joint_pos action: 7 arm joint targets + one (mimicked) finger target
         action = np.concatenate([self._targets[:7], self._targets[7:8]]).astype(np.float32)
         self._env.agent.set_action(torch.as_tensor(action).unsqueeze(0))
