@@ -1,0 +1,101 @@
+"""Episodic replay buffer with Hindsight Experience Replay (Andrychowicz et al., 2017).
+
+REPlan relabels "with the future and generated goals" (Sec. III-C). Each sampled transition keeps
+its stored goal, or with probability ``future_p`` takes an achieved goal from later in the same
+episode, or with probability ``generated_p`` a goal from ``goal_generator`` (REPlan: latents of
+states the agent has seen, i.e. goals on the representation's data manifold; RIG: the VAE prior).
+``future_p = 0.8`` is HER's ``future`` strategy with k = 4 (1 - 1/(1+k)).
+
+Rewards are recomputed at sampling time by ``reward_fn(achieved_next, goal)`` (for REPlan
+-||z - z_g||_1, Eq. 12 read as a cost) **plus the intrinsic bonus stored with the transition**:
+the curiosity bonus depends on the episodic memory at collection time and cannot be recomputed
+at relabel time (REFERENCES.md, hazard 3).
+
+Episodes are added whole, one per environment, so collection from N environments at once
+appends N episodes. Storage is a ring over episodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class HERConfig:
+    capacity_episodes: int = 2_000
+    future_p: float = 0.8
+    generated_p: float = 0.0
+
+
+class HERReplayBuffer:
+    def __init__(self, horizon: int, obs_dim: int, goal_dim: int, action_dim: int, config: HERConfig = HERConfig()):
+        if config.future_p + config.generated_p > 1.0:
+            raise ValueError("future_p + generated_p must not exceed 1")
+        self.config, self.horizon = config, horizon
+        cap = config.capacity_episodes
+        self.obs = np.zeros((cap, horizon + 1, obs_dim), dtype=np.float32)
+        self.achieved = np.zeros((cap, horizon + 1, goal_dim), dtype=np.float32)
+        self.goal = np.zeros((cap, horizon, goal_dim), dtype=np.float32)
+        self.action = np.zeros((cap, horizon, action_dim), dtype=np.float32)
+        self.bonus = np.zeros((cap, horizon), dtype=np.float32)
+        self.next_index, self.size = 0, 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def transitions(self) -> int:
+        return self.size * self.horizon
+
+    def add_episode(self, obs, achieved, goal, action, bonus=None) -> None:
+        """obs, achieved: (T+1, .); goal, action: (T, .); bonus: (T,) or None (zeros)."""
+        i = self.next_index
+        self.obs[i], self.achieved[i], self.goal[i], self.action[i] = obs, achieved, goal, action
+        self.bonus[i] = 0.0 if bonus is None else bonus
+        self.next_index = (i + 1) % self.config.capacity_episodes
+        self.size = min(self.size + 1, self.config.capacity_episodes)
+
+    def sample(
+        self,
+        batch_size: int,
+        reward_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        rng: np.random.Generator,
+        goal_generator: Callable[[int], np.ndarray] | None = None,
+    ) -> dict[str, torch.Tensor]:
+        if self.size == 0:
+            raise RuntimeError("the replay buffer is empty")
+        ep = rng.integers(0, self.size, size=batch_size)
+        t = rng.integers(0, self.horizon, size=batch_size)
+        goal = self.goal[ep, t].copy()
+        u = rng.random(batch_size)
+        future = u < self.config.future_p
+        future_t = t + 1 + (rng.random(batch_size) * (self.horizon - t)).astype(np.int64)
+        future_t = np.minimum(future_t, self.horizon)
+        goal[future] = self.achieved[ep[future], future_t[future]]
+        generated = (~future) & (u < self.config.future_p + self.config.generated_p)
+        if generated.any():
+            if goal_generator is None:
+                raise ValueError("generated_p > 0 needs a goal_generator")
+            goal[generated] = goal_generator(int(generated.sum()))
+        achieved_next = self.achieved[ep, t + 1]
+        reward = reward_fn(achieved_next, goal).astype(np.float32) + self.bonus[ep, t]
+        as_t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        return {
+            "obs": as_t(self.obs[ep, t]), "action": as_t(self.action[ep, t]), "reward": as_t(reward),
+            "next_obs": as_t(self.obs[ep, t + 1]), "goal": as_t(goal),
+        }
+
+    def state_dict(self) -> dict:
+        n = self.size
+        return {"obs": self.obs[:n], "achieved": self.achieved[:n], "goal": self.goal[:n], "action": self.action[:n],
+                "bonus": self.bonus[:n], "next_index": self.next_index, "size": n}
+
+    def load_state_dict(self, state: dict) -> None:
+        n = int(state["size"])
+        for key in ("obs", "achieved", "goal", "action", "bonus"):
+            getattr(self, key)[:n] = state[key]
+        self.size, self.next_index = n, int(state["next_index"])

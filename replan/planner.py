@@ -1,0 +1,91 @@
+"""REPlan's subgoal planner: the cross-entropy method over N subgoal latents (Sec. III-B/C).
+
+The plan z_sg1..z_sgN is scored by the episodic reachability of Eq. 8,
+
+    R->(z_s0, z_sg1:N, z_g) = sum_{n=0..N} R(z_sg_n, z_sg_n+1),   z_sg0 = z_s0, z_sgN+1 = z_g,
+
+and CEM minimises Eq. 9, L = -||R->||_2 (for a scalar sum this is maximising the sum).
+
+Choices where the paper is silent (REFERENCES.md, hazard 4), each a field of PlannerConfig:
+- candidates are sampled around the current mean and then **projected onto the data manifold**
+  (``project``: REPlan snaps each subgoal to its nearest latent among states seen in the replay
+  buffer, so subgoals stay valid; None leaves them free);
+- the elite standard deviation is floored at ``min_std`` so the search never collapses early;
+- the current mean is always among the candidates, so a good initial plan is never lost;
+- the plan is warm-started from the previous plan shifted by one subgoal (Algorithm 1 replans the
+  remaining subgoals every t_n steps);
+- a sum of reachabilities can be gamed by piling every subgoal at the start (each pair then looks
+  reachable except the last); ``score`` is therefore computed on the whole chain including the
+  final hop to the goal, and ``min_of_hops`` (off by default, the paper's sum is the default)
+  scores a plan by its weakest hop instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    n_subgoals: int = 3
+    population: int = 256
+    elites: int = 25
+    iterations: int = 10
+    init_std: float = 1.0
+    min_std: float = 0.05
+    min_of_hops: bool = False
+
+
+class CEMPlanner:
+    def __init__(
+        self,
+        reachability: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        latent_dim: int,
+        config: PlannerConfig = PlannerConfig(),
+        project: Callable[[np.ndarray], np.ndarray] | None = None,
+        seed: int = 0,
+    ):
+        """``reachability(z_from, z_to) -> (B,)`` for batched latents of shape (B, latent_dim)."""
+        self.reachability, self.latent_dim, self.config, self.project = reachability, latent_dim, config, project
+        self.rng = np.random.default_rng(seed)
+        self._previous: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def score(self, z_start: np.ndarray, plans: np.ndarray, z_goal: np.ndarray) -> np.ndarray:
+        """Episodic reachability (Eq. 8) of each plan; plans: (P, N, D) -> (P,)."""
+        P, N, D = plans.shape
+        chain = np.concatenate(
+            [np.broadcast_to(z_start, (P, 1, D)), plans, np.broadcast_to(z_goal, (P, 1, D))], axis=1
+        )
+        hops = self.reachability(chain[:, :-1].reshape(-1, D), chain[:, 1:].reshape(-1, D)).reshape(P, N + 1)
+        return hops.min(axis=1) if self.config.min_of_hops else hops.sum(axis=1)
+
+    def plan(self, z_start: np.ndarray, z_goal: np.ndarray, n_subgoals: int | None = None) -> np.ndarray:
+        """The best (N, D) plan found; N defaults to config.n_subgoals."""
+        c = self.config
+        N = n_subgoals or c.n_subgoals
+        D = self.latent_dim
+        if self._previous is not None and len(self._previous) >= N:
+            mean = self._previous[-N:].copy()  # warm start: the remaining subgoals of the last plan
+        else:
+            # a straight line from start to goal is the natural prior
+            mean = z_start + (z_goal - z_start) * (np.arange(1, N + 1)[:, None] / (N + 1))
+        std = np.full((N, D), c.init_std)
+        best_plan, best_score = mean.copy(), -np.inf
+        for _ in range(c.iterations):
+            plans = mean + std * self.rng.standard_normal((c.population, N, D))
+            plans[0] = mean  # the current mean is always a candidate, so an iteration never loses it
+            if self.project is not None:
+                plans = self.project(plans.reshape(-1, D)).reshape(c.population, N, D)
+            scores = self.score(z_start, plans, z_goal)
+            elite = plans[np.argsort(scores)[-c.elites:]]
+            mean, std = elite.mean(axis=0), np.maximum(elite.std(axis=0), c.min_std)
+            if scores.max() > best_score:
+                best_score, best_plan = float(scores.max()), plans[int(np.argmax(scores))].copy()
+        self._previous = best_plan
+        return best_plan

@@ -1,0 +1,120 @@
+"""REPlan's reachability discrimination module (REM), Sec. III-B, Eq. 7 and Eq. 9.
+
+R(z_i, z_j) is the probability that the current policy reaches state j from state i. It is a
+3-layer MLP classifier on the pair of task-relevant latents (DRM's robot mask latent z^{ro,m}
+and object position latent z^{obj,where}; the caller passes the concatenation), trained with
+binary cross-entropy (Eq. 9) on pairs from the same trajectory of the current policy: positive
+when the two states are at most k steps apart, negative when more than ``negative_factor * k``
+apart; pairs in between are left unlabelled (as in episodic curiosity). DRM is frozen while REM
+trains: REM only ever sees latents, never images.
+
+Choices where the paper is silent:
+- k = 80 at the paper's 500-step horizon, scaled with the task's horizon (k = 0.16 T);
+- ``negative_factor = 2`` (the episodic-curiosity reference uses 5 at longer horizons, which at
+  T = 500, k = 80 would leave almost no negatives);
+- the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
+- batches are balanced: half positives, half negatives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+PAPER_HORIZON, PAPER_POSITIVE_STEPS = 500, 80
+
+
+@dataclass(frozen=True)
+class REMConfig:
+    hidden: int = 256
+    lr: float = 1e-3
+    batch_size: int = 256
+    positive_steps: int | None = None  # None: 80 * horizon / 500
+    negative_factor: float = 2.0
+
+
+def positive_steps_for(horizon: int, config: REMConfig = REMConfig()) -> int:
+    if config.positive_steps is not None:
+        return config.positive_steps
+    return max(1, round(PAPER_POSITIVE_STEPS * horizon / PAPER_HORIZON))
+
+
+class ReachabilityNet(nn.Module):
+    """Three fully connected layers -> logit of reachability."""
+
+    def __init__(self, latent_dim: int, hidden: int = 256):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(3 * latent_dim, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, 1),
+        )
+
+    def forward(self, z_from: torch.Tensor, z_to: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([z_from, z_to, z_to - z_from], dim=-1)).squeeze(-1)
+
+
+def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: float, rng: np.random.Generator):
+    """Balanced pairs from (E, T+1, D) latent trajectories -> (z_i, z_j, label)."""
+    E, L, _ = trajectories.shape
+    neg_gap = int(np.ceil(negative_factor * k)) + 1
+    if neg_gap >= L:
+        raise ValueError(f"trajectories of {L} states are too short for negatives beyond {neg_gap - 1} steps")
+    half = n // 2
+    ep = rng.integers(0, E, size=n)
+    # positives: j - i in [0, k]
+    i_pos = rng.integers(0, L, size=half)
+    j_pos = np.minimum(i_pos + rng.integers(0, k + 1, size=half), L - 1)
+    # negatives: |j - i| >= neg_gap (forward in time: reaching j from i)
+    i_neg = rng.integers(0, L - neg_gap, size=n - half)
+    j_neg = i_neg + neg_gap + (rng.random(n - half) * (L - neg_gap - i_neg)).astype(np.int64)
+    j_neg = np.minimum(j_neg, L - 1)
+    i = np.concatenate([i_pos, i_neg])
+    j = np.concatenate([j_pos, j_neg])
+    label = np.concatenate([np.ones(half), np.zeros(n - half)]).astype(np.float32)
+    return trajectories[ep, i], trajectories[ep, j], label
+
+
+class REM:
+    def __init__(self, latent_dim: int, horizon: int, config: REMConfig = REMConfig(), device="cpu"):
+        self.config, self.device = config, torch.device(device)
+        self.k = positive_steps_for(horizon, config)
+        self.net = ReachabilityNet(latent_dim, config.hidden).to(self.device)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
+
+    @torch.no_grad()
+    def reachability(self, z_from: np.ndarray, z_to: np.ndarray) -> np.ndarray:
+        """R(z_from, z_to) in [0, 1], broadcasting a single z_from over many z_to."""
+        a = torch.as_tensor(np.asarray(z_from, dtype=np.float32), device=self.device)
+        b = torch.as_tensor(np.asarray(z_to, dtype=np.float32), device=self.device)
+        a, b = torch.broadcast_tensors(a, b)
+        return torch.sigmoid(self.net(a, b)).cpu().numpy()
+
+    def train_step(self, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+        zi, zj, y = sample_pairs(trajectories, self.config.batch_size, self.k, self.config.negative_factor, rng)
+        logits = self.net(torch.as_tensor(zi, device=self.device), torch.as_tensor(zj, device=self.device))
+        target = torch.as_tensor(y, device=self.device)
+        loss = F.binary_cross_entropy_with_logits(logits, target)  # Eq. 9
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        accuracy = ((logits > 0).float() == target).float().mean().item()
+        return {"losses/rem_bce": loss.item(), "charts/rem_train_accuracy": accuracy}
+
+    @torch.no_grad()
+    def accuracy(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> float:
+        zi, zj, y = sample_pairs(trajectories, n, self.k, self.config.negative_factor, rng)
+        p = self.reachability(zi, zj)
+        return float(((p > 0.5) == (y > 0.5)).mean())
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(), "k": self.k}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.k = int(state["k"])

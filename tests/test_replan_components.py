@@ -1,0 +1,188 @@
+"""REPlan's simulator-free components: CEM planner, curiosity module, REM, HER buffer, TD3."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from replan.curiosity import CuriosityConfig, EpisodicCuriosity
+from replan.her import HERConfig, HERReplayBuffer
+from replan.planner import CEMPlanner, PlannerConfig
+from replan.rem import REM, REMConfig, positive_steps_for, sample_pairs
+from replan.td3 import TD3, TD3Config
+
+
+# --- CEM planner -----------------------------------------------------------------------------
+def _hop_reachability(max_hop: float):
+    """Synthetic REM: a hop is reachable (1) when shorter than max_hop, falling off smoothly after."""
+
+    def reachability(a, b):
+        d = np.linalg.norm(np.asarray(b) - np.asarray(a), axis=-1)
+        return 1.0 / (1.0 + np.exp((d - max_hop) / 0.02))
+
+    return reachability
+
+
+def test_cem_finds_the_evenly_spaced_plan_on_a_synthetic_reachability():
+    # start 0, goal 1 on a line, hops reachable up to 0.3: with 3 subgoals the optimum spaces them evenly
+    # (hops of 0.25, each scoring 0.924, 3.70 in all); a plan that piles subgoals at the ends scores ~3.
+    start, goal = np.zeros(2), np.array([1.0, 0.0])
+    planner = CEMPlanner(_hop_reachability(0.3), 2, PlannerConfig(n_subgoals=3, population=400, elites=40,
+                                                                 iterations=15, init_std=0.5), seed=0)
+    plan = planner.plan(start, goal)
+    chain = np.vstack([start, plan, goal])
+    hops = np.linalg.norm(np.diff(chain, axis=0), axis=1)
+    assert planner.score(start, plan[None], goal)[0] > 3.65, f"plan {plan} scores badly"
+    assert hops.max() < 0.3, f"some hop of the plan is unreachable: hops {hops}"
+
+
+def test_cem_goes_around_an_obstacle_the_straight_line_crosses():
+    # reachability is 0 for hops that pass through the disc of radius 0.2 at the origin
+    def reachability(a, b):
+        a, b = np.asarray(a), np.asarray(b)
+        base = _hop_reachability(0.5)(a, b)
+        t = np.linspace(0, 1, 20)[None, :, None]
+        pts = a[:, None] + (b - a)[:, None] * t
+        blocked = (np.linalg.norm(pts, axis=-1) < 0.2).any(axis=1)
+        return np.where(blocked, 0.0, base)
+
+    start, goal = np.array([-0.5, 0.0]), np.array([0.5, 0.0])
+    planner = CEMPlanner(reachability, 2, PlannerConfig(n_subgoals=2, population=500, elites=50, iterations=20,
+                                                        init_std=0.4), seed=1)
+    plan = planner.plan(start, goal)
+    assert planner.score(start, plan[None], goal)[0] > 2.5, f"no obstacle-free plan found: {plan}"
+
+
+def test_cem_keeps_a_floor_under_the_elite_std_and_warm_starts():
+    calls = []
+
+    def flat(a, b):
+        calls.append(len(a))
+        return np.ones(len(a))
+
+    planner = CEMPlanner(flat, 2, PlannerConfig(n_subgoals=2, population=50, elites=5, iterations=3, min_std=0.1), seed=0)
+    first = planner.plan(np.zeros(2), np.ones(2))
+    second = planner.plan(np.zeros(2), np.ones(2), n_subgoals=1)
+    assert second.shape == (1, 2)
+    # with a flat objective, the warm-started search stays within a few floored stds of the previous plan
+    assert np.linalg.norm(second[0] - first[-1]) < 1.0
+
+
+def test_cem_projects_candidates_onto_the_data_manifold():
+    manifold = np.array([[0.25, 0.0], [0.5, 0.0], [0.75, 0.0], [0.5, 0.4]])
+
+    def nearest(z):
+        d = np.linalg.norm(z[:, None] - manifold[None], axis=-1)
+        return manifold[d.argmin(axis=1)]
+
+    planner = CEMPlanner(_hop_reachability(0.3), 2, PlannerConfig(n_subgoals=3), project=nearest, seed=0)
+    plan = planner.plan(np.zeros(2), np.array([1.0, 0.0]))
+    assert all(any(np.allclose(p, m) for m in manifold) for p in plan), f"subgoal left the manifold: {plan}"
+
+
+# --- curiosity ---------------------------------------------------------------------------------
+def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
+    def reach(z, memory):
+        return np.exp(-np.linalg.norm(memory - z, axis=-1) / 0.1)
+
+    cm = EpisodicCuriosity(reach, 2, CuriosityConfig(capacity=3), seed=0)
+    assert cm.bonus(np.zeros(2)) == 0.2, "an empty memory gives the maximal bonus beta"
+    assert cm.size == 1
+    b_same = cm.bonus(np.zeros(2))
+    assert np.isclose(b_same, 0.2 - 0.8 * 1.0), "a remembered state gives beta - alpha"
+    assert cm.size == 1, "a state with a non-positive bonus must not enter the memory"
+    far = np.array([5.0, 5.0])
+    assert np.isclose(cm.bonus(far), 0.2 - 0.8 * np.exp(-np.linalg.norm(far) / 0.1))
+    assert cm.size == 2
+    for k in range(10):  # capacity is 3: random replacement keeps the size bounded
+        cm.bonus(np.array([10.0 * (k + 2), 0.0]))
+    assert cm.size == 3
+    cm.reset()
+    assert cm.size == 0
+
+
+# --- REM ---------------------------------------------------------------------------------------
+def test_rem_positive_window_scales_with_horizon():
+    assert positive_steps_for(500) == 80
+    assert positive_steps_for(100) == 16
+    assert positive_steps_for(100, REMConfig(positive_steps=7)) == 7
+
+
+def test_rem_pairs_are_labelled_by_their_step_distance():
+    T, k = 60, 5
+    traj = np.tile(np.arange(T + 1, dtype=np.float32)[None, :, None], (4, 1, 1))  # latent = time index
+    zi, zj, y = sample_pairs(traj, 1000, k, 2.0, np.random.default_rng(0))
+    gap = (zj - zi)[:, 0]
+    assert np.all(gap[y == 1] <= k) and np.all(gap[y == 1] >= 0)
+    assert np.all(gap[y == 0] > 2 * k)
+    assert abs(y.mean() - 0.5) < 1e-9
+
+
+def _drifting_walks(rng, n, T=100):
+    """Trajectories that move steadily in a random direction: distance grows with time."""
+    heading = rng.uniform(0, 2 * np.pi, size=(n, 1))
+    step = 0.02 * np.concatenate([np.cos(heading), np.sin(heading)], axis=1)[:, None, :]
+    noise = rng.normal(0, 0.004, size=(n, T + 1, 2))
+    start = rng.uniform(-1, 1, size=(n, 1, 2))
+    return (start + np.cumsum(step + noise, axis=1)).astype(np.float32)
+
+
+def test_rem_learns_reachability_on_trajectories():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    rem = REM(2, horizon=100, config=REMConfig(lr=1e-3))
+    walks = _drifting_walks(rng, 300)
+    for _ in range(800):
+        rem.train_step(walks, rng)
+    accuracy = rem.accuracy(_drifting_walks(rng, 100), rng)
+    assert accuracy > 0.85, f"held-out pair accuracy {accuracy:.3f}"
+
+
+# --- HER ---------------------------------------------------------------------------------------
+def _episode(T, goal_value):
+    achieved = np.arange(T + 1, dtype=np.float32)[:, None]
+    return dict(obs=achieved.copy(), achieved=achieved, goal=np.full((T, 1), goal_value, np.float32),
+                action=np.zeros((T, 1), np.float32), bonus=np.full(T, 0.5, np.float32))
+
+
+def test_her_relabels_with_future_achieved_goals_and_adds_the_stored_bonus():
+    T = 10
+    buf = HERReplayBuffer(T, 1, 1, 1, HERConfig(capacity_episodes=4, future_p=1.0))
+    buf.add_episode(**_episode(T, goal_value=-100.0))
+    batch = buf.sample(500, lambda a, g: -np.abs(a - g)[:, 0], np.random.default_rng(0))
+    t = batch["obs"][:, 0]
+    goal = batch["goal"][:, 0]
+    assert torch.all(goal > t), "a future goal must come from later in the episode"
+    assert torch.all(goal <= T)
+    expected = -torch.abs((t + 1) - goal) + 0.5
+    assert torch.allclose(batch["reward"], expected), "reward = reward_fn(achieved_next, goal) + stored bonus"
+
+
+def test_her_uses_generated_goals_and_keeps_stored_ones():
+    T = 10
+    buf = HERReplayBuffer(T, 1, 1, 1, HERConfig(capacity_episodes=4, future_p=0.0, generated_p=0.5))
+    buf.add_episode(**_episode(T, goal_value=-100.0))
+    batch = buf.sample(2000, lambda a, g: np.zeros(len(a)), np.random.default_rng(0),
+                       goal_generator=lambda n: np.full((n, 1), 42.0))
+    goals = batch["goal"][:, 0].numpy()
+    assert set(np.unique(goals)) == {-100.0, 42.0}
+    assert 0.4 < (goals == 42.0).mean() < 0.6
+
+
+# --- TD3 ---------------------------------------------------------------------------------------
+def test_td3_learns_a_one_step_goal_reaching_problem():
+    # s ~ U(-1, 1), goal ~ U(-1, 1), reward -|s + a - g|: the optimal action is g - s (clipped)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    agent = TD3(1, 1, 1, TD3Config(hidden=(64, 64), gamma=0.0, policy_delay=1))
+    for _ in range(700):
+        s = rng.uniform(-1, 1, (256, 1)).astype(np.float32)
+        g = rng.uniform(-1, 1, (256, 1)).astype(np.float32)
+        a = rng.uniform(-1, 1, (256, 1)).astype(np.float32)
+        r = -np.abs(s + a - g)[:, 0]
+        agent.train({k: torch.as_tensor(v) for k, v in
+                     dict(obs=s, action=a, reward=r, next_obs=s, goal=g).items()})
+    s = rng.uniform(-0.5, 0.5, (200, 1)).astype(np.float32)
+    g = s + rng.uniform(-0.4, 0.4, (200, 1)).astype(np.float32)
+    err = np.abs(agent.select_action(s, g) - (g - s)).mean()
+    assert err < 0.1, f"mean action error {err:.3f}"
