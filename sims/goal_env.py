@@ -165,13 +165,14 @@ class ReplanGoalEnv(gym.Env):
         if options and "episode_seed" in options:
             episode_seed = int(options["episode_seed"])
         self.episode = sample_episode(self.scene, episode_seed)
+        # before the states below are built: their fingers follow the gripper, not last episode's
+        self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose
         self._set_all(self._state_for(self.episode, at_goal=True))
         self.goal_image = self.renderer.render_rgb()
         start = self._state_for(self.episode, at_goal=False)
         self._set_all(start)
         self._ee_target = self._start_ee()
-        self._gripper_open = self.scene.robot.gripper == "open"
         self._elapsed = 0
         obs = self._observation()
         return obs, self._info(obs)

@@ -54,17 +54,23 @@ class PyBulletBackend(Backend):
             self.bodies[obj.name] = self._create_shape(
                 obj, mass=0.0 if obj.fixed else obj.mass, pose=(0, 0, obj.half_height), quat=(1, 0, 0, 0)
             )
+            # Bullet's default damping (0.04 linear, plus a quadratic term) is a drag PhysX does not apply
             c.changeDynamics(self.bodies[obj.name], -1, lateralFriction=obj.friction, spinningFriction=0.0,
-                             rollingFriction=0.0)
+                             rollingFriction=0.0, linearDamping=0.0)
         self._load_robot(robot_variant or scene.robot.variant)
         self._targets = np.zeros(len(JOINT_NAMES))
         self._label_of_body = np.zeros(max(self.bodies.values()) + 2, dtype=np.int32)
         for name, body in self.bodies.items():
             self._label_of_body[body] = self.labels["robot" if name == "robot" else name]
         self._view = c.computeViewMatrix(self.camera.position, self.camera.look_at, self.camera.up)
-        self._proj = c.computeProjectionMatrixFOV(
+        proj = list(c.computeProjectionMatrixFOV(
             self.camera.vfov_deg, self.camera.width / self.camera.height, self.camera.near, self.camera.far
-        )
+        ))
+        # TinyRenderer samples pixel i at viewport coordinate i from the image edge, not at the pixel
+        # centre i + 1/2 that sims/camera.py (and SAPIEN) assume: shift its image by half a pixel.
+        proj[8] += 1.0 / self.camera.width
+        proj[9] += 1.0 / self.camera.height
+        self._proj = proj
         light = scene.lighting.directional[0]
         self._light = dict(
             lightDirection=[-d for d in light.direction],  # TinyRenderer points *towards* the light
@@ -106,6 +112,7 @@ class PyBulletBackend(Backend):
             flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
         )
         self.bodies["robot"] = robot
+        self._robot_base_pose = c.getBasePositionAndOrientation(robot)  # inertial frame, as reset takes it
         by_name = {c.getJointInfo(robot, j)[1].decode(): j for j in range(c.getNumJoints(robot))}
         links = {c.getJointInfo(robot, j)[12].decode(): j for j in range(c.getNumJoints(robot))}
         self._joint_ids = [by_name[n] for n in JOINT_NAMES]
@@ -115,8 +122,20 @@ class PyBulletBackend(Backend):
             c.changeDynamics(robot, j, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0)
 
     # -- verbs -----------------------------------------------------------------------------------
+    def _drop_contact_cache(self, objects) -> None:
+        """Bullet keeps each touching pair's contact points, with the impulses that warm-start the
+        solver, across teleports, so the step after ``set_state`` depended on where bodies had been
+        before. Moving the robot and objects out of everything's reach and running collision detection
+        releases those pairs; ``set_state`` then puts every body back."""
+        c = self._client
+        for i, name in enumerate(["robot", *objects]):
+            c.resetBasePositionAndOrientation(self.bodies[name], [1000.0 + 10.0 * i, 1000.0, 1000.0], [0, 0, 0, 1])
+        c.performCollisionDetection()
+        c.resetBasePositionAndOrientation(self.bodies["robot"], *self._robot_base_pose)
+
     def set_state(self, state: SimState) -> None:
         c, robot = self._client, self.bodies["robot"]
+        self._drop_contact_cache(state.objects)
         for j, q, v in zip(self._joint_ids, state.qpos, state.qvel):
             c.resetJointState(robot, j, float(q), float(v))
         for name, s in state.objects.items():

@@ -270,10 +270,7 @@ class Scene(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self):
-        names = [b.name for b in [*self.objects, *self.obstacles]]
-        dupes = sorted({n for n in names if names.count(n) > 1})
-        if dupes:
-            raise ValueError(f"duplicate body name(s) {dupes}: objects and obstacles need unique names")
+        # duplicate names are checked in parse_scene (_check_names), which can name the key path
         if self.goal.target == "ee":
             if self.goal.ee_sample is None:
                 raise ValueError("goal.target 'ee' needs goal.ee_sample")
@@ -369,6 +366,7 @@ def parse_scene(data: object, source: str = "<scene>") -> Scene:
     except ValidationError as exc:
         first = exc.errors()[0]
         raise SceneError(source, _key_path(first["loc"]), _friendly(first)) from None
+    _check_names(scene, source)
     _check_geometry(scene, source)
     return scene
 
@@ -394,6 +392,20 @@ def load_scene(path: str | Path) -> Scene:
 
 def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _check_names(scene: Scene, source: str) -> None:
+    """Objects and obstacles need unique names; the error names the second body using one."""
+    seen: dict[str, str] = {}
+    for group in ("objects", "obstacles"):
+        for i, body in enumerate(getattr(scene, group)):
+            key = f"{group}[{i}].name"
+            if body.name in seen:
+                raise SceneError(
+                    source, key, f"duplicate body name {body.name!r} (also {seen[body.name]}): "
+                    "objects and obstacles need unique names"
+                )
+            seen[body.name] = key
 
 
 def _check_geometry(scene: Scene, source: str) -> None:

@@ -1,0 +1,1 @@
+"""Golden rollouts per simulator version; ``python -m tests.golden.regenerate`` rewrites them."""
