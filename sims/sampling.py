@@ -4,6 +4,8 @@ An :class:`Episode` holds everything a backend needs to reset: each object's pos
 (one position per goal target). Rules, all enforced by rejection sampling:
 
 - objects do not overlap each other or the obstacles (footprints plus a 1 cm clearance);
+- neither objects nor goals lie under the end effector's start (the goal image shows the robot
+  there);
 - goals are never inside an obstacle (inflated by the object's footprint), lie at least
   ``goal.min_start_distance`` from the object's start, and with ``goal.must_go_around_obstacle``
   the straight segment from start to goal crosses an obstacle, so a greedy push cannot succeed;
@@ -20,6 +22,7 @@ import numpy as np
 from sims.scene import Sampler, Scene
 
 CLEARANCE_M = 0.01
+EE_CLEARANCE_M = 0.03  # objects and goals keep this far from the end effector's start
 MAX_TRIES = 10_000
 
 
@@ -82,7 +85,7 @@ def sample_episode(scene: Scene, seed: int) -> Episode:
         for _ in range(MAX_TRIES):
             x, y = _draw_xy(rng, obj.init)
             yaw = math.radians(obj.init.yaw_deg[0] + (obj.init.yaw_deg[1] - obj.init.yaw_deg[0]) * rng.random())
-            clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + 0.03
+            clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + EE_CLEARANCE_M
             if clear_of_ee and _free(scene, x, y, obj.footprint_radius, placed):
                 break
         else:
@@ -105,6 +108,8 @@ def sample_episode(scene: Scene, seed: int) -> Episode:
                 gx, gy = _draw_xy(rng, placement.sample)
                 if any(o.contains_xy(gx, gy, obj.footprint_radius + CLEARANCE_M) for o in scene.obstacles):
                     continue
+                if math.hypot(gx - ee_xy[0], gy - ee_xy[1]) < obj.footprint_radius + EE_CLEARANCE_M:
+                    continue  # the goal image would show the object inside the fingers
                 if math.hypot(gx - start[0], gy - start[1]) < scene.goal.min_start_distance:
                     continue
                 if scene.goal.must_go_around_obstacle and not _segment_blocked(

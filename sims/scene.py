@@ -18,7 +18,16 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictInt,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 MAX_FILE_BYTES = 1_000_000
 MAX_YAML_ALIASES = 64
@@ -50,7 +59,7 @@ class _Strict(BaseModel):
 
 class Physics(_Strict):
     dt: Positive = Field(description="integrator step in seconds, identical in both backends")
-    substeps: Annotated[int, Field(ge=1, le=1000)] = Field(description="physics steps per control step")
+    substeps: Annotated[StrictInt, Field(ge=1, le=1000)] = Field(description="physics steps per control step")
     gravity: Vec3 = (0.0, 0.0, -9.81)
 
     @model_validator(mode="after")
@@ -181,7 +190,7 @@ class SceneObject(_Shape):
 
     mass: Positive = 0.1
     friction: Annotated[float, Field(ge=0)] = 0.5
-    fixed: bool = False
+    fixed: StrictBool = False
     init: Sampler
 
 
@@ -229,7 +238,7 @@ class Goal(_Strict):
     success_radius: Positive = Field(0.03, description="planar object-goal distance (m) for success")
     z_tolerance: Positive = Field(0.015, description="height tolerance (m), used when space is xyz")
     min_start_distance: Annotated[float, Field(ge=0)] = 0.1
-    must_go_around_obstacle: bool = Field(
+    must_go_around_obstacle: StrictBool = Field(
         False, description="reject goals whose straight path from the start is free of obstacles"
     )
 
@@ -239,8 +248,8 @@ class Camera(_Strict):
     look_at: Vec3
     up: Vec3 = (1.0, 0.0, 0.0)
     vfov_deg: Annotated[float, Field(gt=1, lt=170)]
-    width: Annotated[int, Field(ge=8, le=1024)] = 64
-    height: Annotated[int, Field(ge=8, le=1024)] = 64
+    width: Annotated[StrictInt, Field(ge=8, le=1024)] = 64
+    height: Annotated[StrictInt, Field(ge=8, le=1024)] = 64
     near: Positive = 0.05
     far: Positive = 5.0
 
@@ -258,7 +267,7 @@ class Lighting(_Strict):
 class Scene(_Strict):
     name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$")]
     description: Annotated[str, Field(min_length=1, max_length=200)]
-    horizon: Annotated[int, Field(ge=1, le=100_000)] = Field(description="control steps per episode")
+    horizon: Annotated[StrictInt, Field(ge=1, le=100_000)] = Field(description="control steps per episode")
     physics: Physics
     robot: Robot
     table: Table
@@ -267,29 +276,6 @@ class Scene(_Strict):
     goal: Goal
     camera: Camera
     lighting: Lighting = Field(default_factory=Lighting)
-
-    @model_validator(mode="after")
-    def _consistent(self):
-        # duplicate names are checked in parse_scene (_check_names), which can name the key path
-        if self.goal.target == "ee":
-            if self.goal.ee_sample is None:
-                raise ValueError("goal.target 'ee' needs goal.ee_sample")
-            if self.goal.placements:
-                raise ValueError("goal.target 'ee' takes no goal.placements")
-        elif not self.goal.placements:
-            raise ValueError("goal.placements must name at least one object")
-        by_name = {o.name: o for o in self.objects}
-        for i, placement in enumerate(self.goal.placements):
-            if placement.object not in by_name:
-                raise ValueError(f"goal.placements[{i}].object {placement.object!r} is not an object")
-            if by_name[placement.object].fixed:
-                raise ValueError(f"goal.placements[{i}].object {placement.object!r} is fixed and cannot move")
-            if placement.on is not None:
-                if placement.on not in by_name or not by_name[placement.on].fixed:
-                    raise ValueError(f"goal.placements[{i}].on {placement.on!r} must name a fixed object")
-        if self.robot.control == "ee_delta_xy" and self.goal.space == "xyz":
-            raise ValueError("planar control (ee_delta_xy) cannot reach xyz goals")
-        return self
 
     # --- derived quantities used by every backend -------------------------------------------
     def object(self, name: str) -> SceneObject:
@@ -367,6 +353,7 @@ def parse_scene(data: object, source: str = "<scene>") -> Scene:
         first = exc.errors()[0]
         raise SceneError(source, _key_path(first["loc"]), _friendly(first)) from None
     _check_names(scene, source)
+    _check_goal(scene, source)
     _check_geometry(scene, source)
     return scene
 
@@ -392,6 +379,29 @@ def load_scene(path: str | Path) -> Scene:
 
 def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _check_goal(scene: Scene, source: str) -> None:
+    """Goal rules that refer to other parts of the file; each error names its key path."""
+    goal = scene.goal
+    if goal.target == "ee":
+        if goal.ee_sample is None:
+            raise SceneError(source, "goal.ee_sample", "goal.target 'ee' needs an ee_sample region")
+        if goal.placements:
+            raise SceneError(source, "goal.placements", "goal.target 'ee' takes no placements")
+    elif not goal.placements:
+        raise SceneError(source, "goal.placements", "must name at least one object (or set target: ee)")
+    by_name = {o.name: o for o in scene.objects}
+    for i, placement in enumerate(goal.placements):
+        key = f"goal.placements[{i}]"
+        if placement.object not in by_name:
+            raise SceneError(source, f"{key}.object", f"{placement.object!r} is not one of the objects {sorted(by_name)}")
+        if by_name[placement.object].fixed:
+            raise SceneError(source, f"{key}.object", f"{placement.object!r} is fixed and cannot be moved to a goal")
+        if placement.on is not None and (placement.on not in by_name or not by_name[placement.on].fixed):
+            raise SceneError(source, f"{key}.on", f"{placement.on!r} must name a fixed object")
+    if scene.robot.control == "ee_delta_xy" and goal.space == "xyz":
+        raise SceneError(source, "goal.space", "planar control (robot.control: ee_delta_xy) cannot reach xyz goals")
 
 
 def _check_names(scene: Scene, source: str) -> None:

@@ -102,6 +102,12 @@ MALFORMED = [
      "inside obstacle 'block'"),
     ("unknown-key", _set(["objects", 0, "colour"], [1, 0, 0, 1]), "objects[0].colour", "unknown key"),
     ("unknown-top-level-key", _set(["extras"], 1), "extras", "unknown key"),
+    ("boolean-for-integer", _set(["horizon"], True), "horizon", "integer"),
+    ("integer-for-boolean", _set(["objects", 0, "fixed"], 1), "objects[0].fixed", "boolean"),
+    ("goal-names-no-object", _set(["goal", "placements", 0, "object"], "ball"), "goal.placements[0].object",
+     "not one of the objects"),
+    ("goal-without-placements", _set(["goal", "placements"], []), "goal.placements", "at least one object"),
+    ("xyz-goal-with-planar-control", _set(["goal", "space"], "xyz"), "goal.space", "planar control"),
 ]
 
 
