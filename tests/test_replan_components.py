@@ -186,3 +186,21 @@ def test_td3_learns_a_one_step_goal_reaching_problem():
     g = s + rng.uniform(-0.4, 0.4, (200, 1)).astype(np.float32)
     err = np.abs(agent.select_action(s, g) - (g - s)).mean()
     assert err < 0.1, f"mean action error {err:.3f}"
+
+
+# --- DRM ----------------------------------------------------------------------------------------
+def test_drm_mixture_masks_partition_every_pixel_and_the_loss_is_finite():
+    from replan.drm import DRM, DRMConfig
+
+    torch.manual_seed(0)
+    drm = DRM(DRMConfig(image_size=32, cell_px=16, glimpse_px=8, bg_warmup_steps=0))
+    images = torch.rand(2, 3, 32, 32)
+    out = drm(images)
+    m_bg = 1 - out.mask_robot - out.mask_objects
+    assert torch.all(out.mask_robot >= 0) and torch.all(out.mask_objects >= 0) and torch.all(m_bg >= -1e-6), (
+        "Eq. 1 needs m_ro, m_obj and m_bg = 1 - m_ro - m_obj all non-negative"
+    )
+    assert out.recon.shape == images.shape and out.z_where.shape == (2, 4, 4)
+    assert torch.isfinite(out.losses["loss"]), out.losses
+    losses = drm.train_step(images, drm.optimizers())
+    assert all(np.isfinite(v) for v in losses.values()), losses

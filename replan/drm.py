@@ -1,0 +1,338 @@
+"""REPlan's Disentangled Representation Module (DRM), Sec. III-A, Eq. 1-6.
+
+Three branches explain an image s:
+
+- background: a small VAE, z^bg -> mu^bg (the whole image);
+- robot: z^{ro,m} (mask latent) -> the robot mask m^ro, and [z^{ro,m}, z^{ro,rgb}] -> mu^ro;
+- objects: a G x G grid of cells (SPACE, Lin et al. 2020); each cell i has z_i^pres (relaxed
+  Bernoulli), z_i^where (scale + shift, decoded through a spatial transformer), z_i^depth and
+  z_i^what (glimpse appearance and alpha). Eq. 2: p(z^obj) = prod_i p(z^pres_i) (p(z^where_i)
+  p(z^what_i))^{z^pres_i}.
+
+Eq. 1, the pixel-wise mixture, with sigma fixed (0.15 as in SPACE):
+
+    p(s | z) = m^ro N(s; mu^ro, s^2) + m^obj N(s; mu^obj, s^2) + m^bg N(s; mu^bg, s^2),
+    m^bg = 1 - m^ro - m^obj.
+
+Loss (Eq. 6) = -ELBO (Eq. 3) + alpha_inter L_inter (Eq. 4) + alpha_intra L_intra (Eq. 5), with
+L_inter = || sum_i m^obj_i m^ro ||_1 and L_intra = sum_i sum_k -m_ik log m_ik over the cells'
+normalised masks at each pixel.
+
+Choices where the paper is silent (each a field of DRMConfig):
+- compositing: the robot is in front (the camera looks down on the gripper), so m^ro is the
+  robot branch's mask and the objects share what remains: m^obj = (1 - m^ro) * alpha^fg, where
+  alpha^fg = 1 - prod_i (1 - z_i^pres alpha_i) and the cells' colours are mixed by
+  z^pres alpha exp(-depth);
+- z^where: scale = sigmoid(z_scale) of the image, centre = cell centre + tanh(z_shift) cells;
+- the known failure (the background swallows everything, or no cell turns on) is guarded the way
+  SPACE does: a low-capacity background latent, a background-only warm-up
+  (``bg_warmup_steps``), a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature
+  annealed from 2.5 to 0.5; :func:`decomposition_health` detects it (foreground fractions);
+- 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both.
+
+Status (issue 3, not done): the model trains (~0.4 s a batch of 16 on one CPU core), but on
+random-exploration images of ``push`` it still falls into the known failure within ~250 steps
+(no cell on, the robot mask shrinking): the warm-ups and annealing need tuning, and the
+robot/object IoU targets are not met yet. Nothing uses it yet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.distributions import Normal, RelaxedBernoulli, kl_divergence
+
+
+@dataclass(frozen=True)
+class DRMConfig:
+    image_size: int = 64
+    cell_px: int = 16  # G = image_size / cell_px: 4 x 4 cells at 64 px
+    glimpse_px: int = 16
+    z_bg: int = 4
+    z_ro_mask: int = 8
+    z_ro_rgb: int = 8
+    z_what: int = 16
+    sigma: float = 0.15
+    alpha_inter: float = 1.0
+    alpha_intra: float = 0.1
+    pres_prior_start: float = 0.1
+    pres_prior_end: float = 0.01
+    pres_anneal_steps: int = 4_000
+    tau_start: float = 2.5
+    tau_end: float = 0.5
+    tau_anneal_steps: int = 20_000
+    scale_prior_mean: float = -2.0  # pre-sigmoid: ~12% of the image, a puck at 64 px
+    scale_prior_std: float = 0.1
+    shift_prior_std: float = 1.0
+    bg_warmup_steps: int = 500
+    lr_fg: float = 1e-4
+    lr_bg: float = 1e-3
+    grad_clip: float = 1.0
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // self.cell_px
+
+
+def _linear(start: float, end: float, step: int, steps: int) -> float:
+    return end + (start - end) * max(0.0, 1.0 - step / max(1, steps))
+
+
+def _conv_encoder(out_channels: int, downsamples: int) -> nn.Sequential:
+    layers, c = [], 3
+    widths = [32, 32, 64, 64, 128, 128][:downsamples]
+    for w in widths:
+        layers += [nn.Conv2d(c, w, 4, 2, 1), nn.GroupNorm(4, w), nn.CELU()]
+        c = w
+    layers += [nn.Conv2d(c, out_channels, 1)]
+    return nn.Sequential(*layers)
+
+
+class _VectorEncoder(nn.Module):
+    """Image -> (mu, std) of a vector latent."""
+
+    def __init__(self, image_size: int, z_dim: int):
+        super().__init__()
+        n = int(math.log2(image_size)) - 2  # down to 4x4
+        self.conv = _conv_encoder(64, n)
+        self.fc = nn.Linear(64 * 16, 2 * z_dim)
+
+    def forward(self, x):
+        h = self.conv(x).flatten(1)
+        mu, s = self.fc(h).chunk(2, dim=-1)
+        return mu, F.softplus(s) + 1e-4
+
+
+class _Decoder(nn.Module):
+    """Vector -> C x H x W: from 4x4, upsample + 3x3 conv per octave, channels halving as the
+    resolution doubles (the full-resolution layers dominate the cost on a CPU)."""
+
+    def __init__(self, z_dim: int, out_channels: int, image_size: int, base_width: int = 64,
+                 decode_size: int | None = None):
+        super().__init__()
+        self.image_size = image_size
+        self.decode_size = decode_size or image_size
+        n = int(math.log2(self.decode_size)) - 2
+        widths = [max(16, base_width >> k) for k in range(n + 1)]
+        self.fc = nn.Linear(z_dim, widths[0] * 16)
+        self.first = widths[0]
+        layers = []
+        for k in range(n):
+            layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(widths[k], widths[k + 1], 3, 1, 1),
+                       nn.GroupNorm(4, widths[k + 1]), nn.CELU()]
+        layers += [nn.Conv2d(widths[-1], out_channels, 3, 1, 1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, z):
+        out = self.net(self.fc(z).view(-1, self.first, 4, 4))
+        if self.decode_size != self.image_size:
+            out = F.interpolate(out, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
+        return out
+
+
+@dataclass
+class DRMOutput:
+    recon: torch.Tensor  # B,3,H,W expected image (mixture mean)
+    mask_robot: torch.Tensor  # B,1,H,W
+    mask_objects: torch.Tensor  # B,1,H,W (all objects)
+    mask_cells: torch.Tensor  # B,N,1,H,W (each cell, z_pres * alpha, before the robot occludes)
+    rgb_bg: torch.Tensor
+    rgb_robot: torch.Tensor
+    rgb_cells: torch.Tensor  # B,N,3,H,W
+    glimpses: torch.Tensor  # B,N,3,g,g decoded glimpses
+    z_pres: torch.Tensor  # B,N
+    z_where: torch.Tensor  # B,N,4 (scale x, scale y, centre x, centre y) in [-1,1] image coords
+    z_what: torch.Tensor  # B,N,Z
+    z_ro_mask: torch.Tensor  # B,Z (mean)
+    z_ro_rgb: torch.Tensor
+    z_bg: torch.Tensor
+    losses: dict
+
+
+class DRM(nn.Module):
+    def __init__(self, config: DRMConfig = DRMConfig()):
+        super().__init__()
+        c = self.config = config
+        G, n_cells = c.grid, c.grid * c.grid
+        self.n_cells = n_cells
+        # background and robot branches
+        self.bg_encoder = _VectorEncoder(c.image_size, c.z_bg)
+        # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
+        # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
+        self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.image_size // 4)
+        self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
+        self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
+        self.ro_rgb_decoder = _Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size, decode_size=c.image_size // 4)
+        # object branch: image -> G x G feature map -> per-cell heads
+        downsamples = int(math.log2(c.cell_px))
+        self.obj_encoder = _conv_encoder(128, downsamples)
+        self.head_pres = nn.Conv2d(128, 1, 1)
+        self.head_where = nn.Conv2d(128, 8, 1)  # mean/std of scale(2), shift(2)
+        self.head_depth = nn.Conv2d(128, 2, 1)
+        self.glimpse_encoder = _VectorEncoder(c.glimpse_px, c.z_what)
+        self.glimpse_decoder = _Decoder(c.z_what, 4, c.glimpse_px, base_width=32)  # rgb + alpha logit
+        ys, xs = torch.meshgrid(torch.arange(G), torch.arange(G), indexing="ij")
+        centres = torch.stack([(xs + 0.5) / G * 2 - 1, (ys + 0.5) / G * 2 - 1], dim=-1).reshape(-1, 2)
+        self.register_buffer("cell_centres", centres.float())  # N,2 in [-1,1] (x, y)
+        self.register_buffer("step", torch.zeros((), dtype=torch.long))
+
+    # -- parameter groups: SPACE trains the foreground slower than the background ----------------
+    def optimizers(self):
+        bg = list(self.bg_encoder.parameters()) + list(self.bg_decoder.parameters())
+        bg_ids = {id(p) for p in bg}
+        fg = [p for p in self.parameters() if id(p) not in bg_ids]
+        return torch.optim.Adam(fg, lr=self.config.lr_fg), torch.optim.Adam(bg, lr=self.config.lr_bg)
+
+    # -- spatial transformer ------------------------------------------------------------------------
+    def _theta(self, where: torch.Tensor) -> torch.Tensor:
+        """Glimpse -> image affine (B*N, 2, 3) from (scale x, scale y, centre x, centre y)."""
+        sx, sy, cx, cy = where.unbind(-1)
+        zeros = torch.zeros_like(sx)
+        return torch.stack([torch.stack([sx, zeros, cx], -1), torch.stack([zeros, sy, cy], -1)], -2)
+
+    def _theta_inverse(self, where: torch.Tensor) -> torch.Tensor:
+        sx, sy, cx, cy = where.unbind(-1)
+        zeros = torch.zeros_like(sx)
+        return torch.stack([torch.stack([1 / sx, zeros, -cx / sx], -1),
+                            torch.stack([zeros, 1 / sy, -cy / sy], -1)], -2)
+
+    # -- forward ------------------------------------------------------------------------------------
+    def forward(self, images: torch.Tensor, sample: bool = True) -> DRMOutput:
+        """images: B,3,H,W in [0,1]."""
+        c = self.config
+        B, _, H, W = images.shape
+        N, g = self.n_cells, c.glimpse_px
+        step = int(self.step)
+        tau = _linear(c.tau_start, c.tau_end, step, c.tau_anneal_steps)
+        pres_prior = _linear(c.pres_prior_start, c.pres_prior_end, step, c.pres_anneal_steps)
+
+        def draw(mu, std):
+            return mu + std * torch.randn_like(std) if sample else mu
+
+        # background
+        bg_mu, bg_std = self.bg_encoder(images)
+        z_bg = draw(bg_mu, bg_std)
+        rgb_bg = torch.sigmoid(self.bg_decoder(z_bg))
+        # robot
+        ro_mu, ro_std = self.ro_encoder(images)
+        z_ro = draw(ro_mu, ro_std)
+        z_ro_mask, z_ro_rgb = z_ro.split([c.z_ro_mask, c.z_ro_rgb], dim=-1)
+        mask_robot = torch.sigmoid(self.ro_mask_decoder(z_ro_mask))
+        rgb_robot = torch.sigmoid(self.ro_rgb_decoder(z_ro))
+        # objects
+        feat = self.obj_encoder(images)  # B,128,G,G
+        pres_logit = (8.8 * torch.tanh(self.head_pres(feat))).flatten(2).transpose(1, 2).squeeze(-1)  # B,N
+        where_params = self.head_where(feat).flatten(2).transpose(1, 2)  # B,N,8
+        where_mu, where_s = where_params[..., :4], F.softplus(where_params[..., 4:]) + 1e-4
+        depth_params = self.head_depth(feat).flatten(2).transpose(1, 2)
+        depth_mu, depth_s = depth_params[..., :1], F.softplus(depth_params[..., 1:]) + 1e-4
+        z_where_raw = draw(where_mu, where_s)
+        z_depth = draw(depth_mu, depth_s)
+        scale = torch.sigmoid(z_where_raw[..., :2])
+        centre = self.cell_centres + torch.tanh(z_where_raw[..., 2:]) * (2.0 / c.grid)
+        where = torch.cat([scale, centre], dim=-1)  # B,N,4
+        if sample:
+            z_pres = RelaxedBernoulli(torch.tensor(tau), logits=pres_logit).rsample()
+        else:
+            z_pres = (pres_logit > 0).float()
+        # glimpses through the spatial transformer
+        theta = self._theta(where.reshape(B * N, 4))
+        grid = F.affine_grid(theta, (B * N, 3, g, g), align_corners=False)
+        glimpse_in = F.grid_sample(images.repeat_interleave(N, 0), grid, align_corners=False)
+        what_mu, what_std = self.glimpse_encoder(glimpse_in)
+        z_what = draw(what_mu, what_std)
+        glimpse_out = torch.sigmoid(self.glimpse_decoder(z_what))  # B*N,4,g,g
+        inv = self._theta_inverse(where.reshape(B * N, 4))
+        grid_back = F.affine_grid(inv, (B * N, 4, H, W), align_corners=False)
+        pasted = F.grid_sample(glimpse_out, grid_back, align_corners=False).view(B, N, 4, H, W)
+        rgb_cells, alpha_cells = pasted[:, :, :3], pasted[:, :, 3:]
+        alpha_cells = alpha_cells * z_pres.view(B, N, 1, 1, 1)
+        # compositing
+        alpha_fg = 1 - torch.prod(1 - alpha_cells.clamp(0, 1 - 1e-5), dim=1)  # B,1,H,W
+        importance = alpha_cells * torch.exp(-z_depth.view(B, N, 1, 1, 1).clamp(-10, 10)) + 1e-8
+        weights = importance / importance.sum(dim=1, keepdim=True)
+        rgb_fg = (weights * rgb_cells).sum(dim=1)
+        if self.training and step < c.bg_warmup_steps:
+            mask_robot = mask_robot * 0.0
+            alpha_fg = alpha_fg * 0.0
+        mask_objects = (1 - mask_robot) * alpha_fg
+        mask_bg = 1 - mask_robot - mask_objects
+        recon = mask_robot * rgb_robot + mask_objects * rgb_fg + mask_bg * rgb_bg
+
+        # Eq. 1 likelihood, Eq. 3 KLs
+        def log_normal(mu):
+            return Normal(mu, c.sigma).log_prob(images)
+
+        log_mix = torch.logsumexp(torch.stack([
+            torch.log(mask_robot + 1e-5) + log_normal(rgb_robot),
+            torch.log(mask_objects + 1e-5) + log_normal(rgb_fg),
+            torch.log(mask_bg.clamp_min(0) + 1e-5) + log_normal(rgb_bg),
+        ]), dim=0)
+        log_likelihood = log_mix.flatten(1).sum(1)
+        standard = Normal(0.0, 1.0)
+        kl_bg = kl_divergence(Normal(bg_mu, bg_std), standard).sum(-1)
+        kl_robot = kl_divergence(Normal(ro_mu, ro_std), standard).sum(-1)
+        q_pres = torch.sigmoid(pres_logit).clamp(1e-5, 1 - 1e-5)
+        kl_pres = (q_pres * torch.log(q_pres / pres_prior) + (1 - q_pres) * torch.log((1 - q_pres) / (1 - pres_prior))).sum(-1)
+        where_prior = Normal(
+            torch.tensor([c.scale_prior_mean] * 2 + [0.0, 0.0], device=images.device),
+            torch.tensor([c.scale_prior_std] * 2 + [c.shift_prior_std] * 2, device=images.device),
+        )
+        kl_where = (kl_divergence(Normal(where_mu, where_s), where_prior).sum(-1) * z_pres).sum(-1)
+        kl_depth = (kl_divergence(Normal(depth_mu, depth_s), standard).sum(-1) * z_pres).sum(-1)
+        kl_what = (kl_divergence(Normal(what_mu, what_std), standard).sum(-1).view(B, N) * z_pres).sum(-1)
+        # Eq. 4 inter-branch and Eq. 5 intra-branch entropy
+        loss_inter = (alpha_cells.sum(dim=1) * mask_robot).flatten(1).sum(1)
+        p_cells = alpha_cells / (alpha_cells.sum(dim=1, keepdim=True) + 1e-8)
+        loss_intra = (-(p_cells * torch.log(p_cells + 1e-8)).sum(dim=1) * alpha_fg).flatten(1).sum(1)
+        elbo = log_likelihood - kl_bg - kl_robot - kl_pres - kl_where - kl_depth - kl_what
+        loss = (-elbo + c.alpha_inter * loss_inter + c.alpha_intra * loss_intra).mean()
+        losses = {
+            "loss": loss, "elbo": elbo.mean(), "log_likelihood": log_likelihood.mean(),
+            "kl_bg": kl_bg.mean(), "kl_robot": kl_robot.mean(), "kl_pres": kl_pres.mean(),
+            "kl_where": kl_where.mean(), "kl_what": kl_what.mean(), "kl_depth": kl_depth.mean(),
+            "loss_inter": loss_inter.mean(), "loss_intra": loss_intra.mean(),
+            "tau": torch.tensor(tau), "pres_prior": torch.tensor(pres_prior),
+        }
+        return DRMOutput(
+            recon=recon, mask_robot=mask_robot, mask_objects=mask_objects, mask_cells=alpha_cells,
+            rgb_bg=rgb_bg, rgb_robot=rgb_robot, rgb_cells=rgb_cells,
+            glimpses=glimpse_out.view(B, N, 4, g, g)[:, :, :3], z_pres=z_pres, z_where=where, z_what=z_what,
+            z_ro_mask=ro_mu[..., : c.z_ro_mask], z_ro_rgb=ro_mu[..., c.z_ro_mask:], z_bg=bg_mu, losses=losses,
+        )
+
+    def train_step(self, images: torch.Tensor, optimizers) -> dict[str, float]:
+        self.train()
+        out = self(images, sample=True)
+        for opt in optimizers:
+            opt.zero_grad()
+        out.losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(self.parameters(), self.config.grad_clip)
+        for opt in optimizers:
+            opt.step()
+        self.step += 1
+        return {f"drm/{k}": float(v.detach()) for k, v in out.losses.items()}
+
+    @torch.no_grad()
+    def encode(self, images: torch.Tensor) -> DRMOutput:
+        self.eval()
+        return self(images, sample=False)
+
+
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+    """uint8 (B,H,W,3) -> float (B,3,H,W) in [0,1]."""
+    return torch.as_tensor(images, dtype=torch.float32).permute(0, 3, 1, 2) / 255.0
+
+
+def decomposition_health(out: DRMOutput) -> dict[str, float]:
+    """Detects the known failure modes: no cell on, or the background explaining everything."""
+    return {
+        "robot_fraction": float(out.mask_robot.mean()),
+        "object_fraction": float(out.mask_objects.mean()),
+        "cells_on": float(out.z_pres.sum(1).float().mean()),
+    }
