@@ -124,10 +124,10 @@ def cmd_render(args) -> int:
 
 def cmd_rollout(args) -> int:
     import numpy as np
-    from sims.experts import expert_for
     from tqdm import tqdm
 
     import sims
+    from sims.experts import expert_for
 
     _check_sims([args.sim])
     env = sims.make(args.task, sim=args.sim, obs_mode="rgb", image_size=args.size)
@@ -181,10 +181,10 @@ def cmd_experts(args) -> int:
     import platform
     from importlib.metadata import version
 
-    from sims.experts import evaluate_expert, expert_for
     from tqdm import tqdm
 
     import sims
+    from sims.experts import evaluate_expert, expert_for
 
     task_list = args.tasks or sims.task_names()
     sim_list = args.sims or list(sims.SIMULATORS)

@@ -120,6 +120,12 @@ class PyBulletBackend(Backend):
         self._forces = [ARM_FORCE_LIMIT_N] * 7 + [FINGER_FORCE_LIMIT_N] * 2
         for j in range(-1, c.getNumJoints(robot)):
             c.changeDynamics(robot, j, lateralFriction=1.0, linearDamping=0.0, angularDamping=0.0)
+        # The URDF's <mimic> is ignored by Bullet: two independent finger motors at their force
+        # limit let a held cube slide along the finger axis (up to +-1.8 cm). A gear constraint
+        # couples them as PhysX's mimic drive does (pybullet's own Panda example does the same).
+        left, right = self._joint_ids[7], self._joint_ids[8]
+        gear = c.createConstraint(robot, left, robot, right, pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0])
+        c.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50)
 
     # -- verbs -----------------------------------------------------------------------------------
     def _drop_contact_cache(self, objects) -> None:

@@ -308,8 +308,11 @@ class SapienBackend(Backend):
             for joint, target in zip(self._physx_joints, self._targets):
                 joint.set_drive_target(float(target))
             return
-        # pd_joint_pos action: 7 arm joint targets + one (mimicked) finger target
-        action = np.concatenate([self._targets[:7], self._targets[7:8]]).astype(np.float32)
+        # pd_joint_pos action: 7 absolute arm joint targets + one (mimicked) finger target, which
+        # ManiSkill's gripper controller takes normalised to [-1, 1] over its [-0.01, 0.04] m range
+        gripper = self._env.agent.controller.controllers["gripper"].config
+        finger = 2 * (self._targets[7] - gripper.lower) / (gripper.upper - gripper.lower) - 1
+        action = np.concatenate([self._targets[:7], [finger]]).astype(np.float32)
         self._env.agent.set_action(torch.as_tensor(action).unsqueeze(0))
 
     def step(self, substeps: int) -> None:

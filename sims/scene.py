@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -303,7 +304,9 @@ class Scene(_Strict):
 # Loading
 # --------------------------------------------------------------------------------------------
 class _GuardedLoader(yaml.SafeLoader):
-    """SafeLoader that refuses alias bombs (billion laughs) by capping alias use."""
+    """SafeLoader that refuses alias bombs (billion laughs) by capping alias use, and reads only
+    true/false as booleans (YAML 1.2): in YAML 1.1 a bare ``on:`` key, as in ``{object: cube_a,
+    on: base_a}``, would silently become the boolean True."""
 
     def __init__(self, stream):
         super().__init__(stream)
@@ -317,6 +320,15 @@ class _GuardedLoader(yaml.SafeLoader):
                     f"more than {MAX_YAML_ALIASES} YAML aliases (*ref); refusing a possible alias bomb"
                 )
         return super().compose_node(parent, index)
+
+
+_GuardedLoader.yaml_implicit_resolvers = {
+    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_GuardedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
 
 
 def _key_path(loc: tuple) -> str:

@@ -34,8 +34,8 @@ objects:
      rgba: [0.2, 0.35, 0.95, 1.0], init: {uniform: {low: [-0.2, -0.2], high: [-0.1, 0.2]}}}
 goal:
   placements:
-    - {object: cube_a, "on": base_a}   # "on" quoted: bare on is a YAML 1.1 boolean
-    - {object: cube_b, "on": base_b}
+    - {object: cube_a, on: base_a}
+    - {object: cube_b, on: base_b}
   space: xyz
   success_radius: 0.03
   z_tolerance: 0.015

@@ -188,3 +188,10 @@ def test_a_top_level_that_is_not_a_mapping_is_one_error(tmp_path, text, kind):
 def test_a_missing_file_is_one_error(tmp_path):
     err = _one_scene_error(tmp_path / "nope.yaml")
     assert "no such task file" in err.problem, err
+
+
+def test_bare_on_key_is_a_string_not_a_yaml_1_1_boolean(tmp_path):
+    # `{object: cube_a, on: base_a}` must mean "on base_a"; YAML 1.1 would read the key as True
+    text = (BUNDLED_TASKS_DIR / "pick_place.yaml").read_text().replace('"on"', "on")
+    scene = load_scene(_write(tmp_path, "bare_on", text=text))
+    assert all(p.on is not None for p in scene.goal.placements), scene.goal.placements
