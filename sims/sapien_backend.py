@@ -275,7 +275,25 @@ class SapienBackend(Backend):
         out[self._order] = values
         return torch.as_tensor(out, dtype=torch.float32).unsqueeze(0)
 
+    def _drop_contact_cache(self) -> None:
+        """PhysX keeps each touching pair's contact patches (and the friction anchors and impulses
+        that warm-start its solver) across teleports, so the step after ``set_state`` depended on
+        where bodies had been before. Moving the robot and objects apart and out of reach and
+        taking one physics step releases every pair; ``set_state`` then overwrites all poses and
+        velocities, so the step leaves no other trace. CPU backend only (the GPU backend resets
+        whole scenes)."""
+        if self._env.gpu_sim_enabled:
+            return
+        root = self._robot.pose
+        self._robot.set_root_pose(Pose.create_from_pq(p=torch.tensor([1000.0, 1000.0, 1000.0])))
+        for i, name in enumerate(self.movable):
+            far = torch.tensor([1000.0 + 10.0 * (i + 1), 1000.0, 1000.0])
+            self._env.bodies[name].set_pose(Pose.create_from_pq(p=far))
+        self._env.scene.step()
+        self._robot.set_root_pose(root)
+
     def set_state(self, state: SimState) -> None:
+        self._drop_contact_cache()
         self._robot.set_qpos(self._to_ms(state.qpos))
         self._robot.set_qvel(self._to_ms(state.qvel))
         for name, s in state.objects.items():
