@@ -4,6 +4,8 @@
     replan-bench validate tasks/my_task.yaml             schema + both backends can build it
     replan-bench render --task pusher_1 --sim both --out scene.png
     replan-bench rollout --task pusher_1 --sim sapien --policy scripted --episodes 10 --video out.mp4
+    replan-bench --sim sapien --task pick_place          train + evaluate REPlan (= replan-bench train ...)
+    replan-bench diagnose runs/replan-push-pybullet-quick-s0   DRM masks/positions vs ground truth
 
 User errors (a malformed task file, an unknown task or simulator, a bad option) print one line
 saying what is wrong and how to fix it, and exit with status 2; no traceback. Output files are
@@ -15,30 +17,15 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
+
+from replan.run_folder import atomic_path
 
 EXIT_USAGE = 2
 
 
 class UserError(Exception):
     """A problem with the user's input; printed as one line, exit status 2."""
-
-
-@contextmanager
-def atomic_path(final: Path):
-    """Yield a temporary path next to ``final``; move it into place only on success."""
-    final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.stem}.", suffix=final.suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, final)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -255,6 +242,53 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def cmd_train(args) -> int:
+    from replan.config import build_config, load_overrides
+    from replan.train import train
+
+    _check_sims([args.sim])
+    from sims.tasks import load_task
+
+    load_task(args.task)  # an unknown task or a malformed file fails here, before anything is written
+    overrides = load_overrides(args.config) if args.config else None
+    config = build_config(args.method, args.task, args.sim, args.seed, args.budget, args.num_envs, overrides)
+    out = args.out or f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}"
+    result = train(config, out, resume=args.resume, progress=not args.no_progress)
+    print(f"\n{'method':<10} {'task':<12} {'sim':<9} {'seed':>4} {'success':>8} {'final dist (m)':>15} "
+          f"{'env steps':>10} {'wall (s)':>9}")
+    print(f"{result['method']:<10} {Path(result['task']).stem:<12} {result['sim']:<9} {result['seed']:>4} "
+          f"{100 * result['success_rate']:>7.1f}% {result['final_distance']:>15.4f} {result['env_steps']:>10} "
+          f"{result['wall_s']:>9.0f}")
+    print(f"run folder: {out} (evaluation on {result['goals']} fixed goals)")
+    return 0
+
+
+def cmd_diagnose(args) -> int:
+    from replan.diagnose import diagnose_run
+
+    scores = diagnose_run(args.run, episodes=args.episodes)
+    print(f"DRM on {scores['images']} held-out images of {Path(scores['task']).stem} ({scores['sim']}):")
+    for key in ("robot_iou", "object_iou", "object_position_error_m", "object_position_spread_m", "reconstruction_mse"):
+        if key in scores:
+            print(f"  {key:<26} {scores[key]:.4f}")
+    print(f"wrote {Path(args.run) / 'diagnose.json'} and figures/drm_decomposition_heldout.png")
+    return 0
+
+
+def _add_train_options(p) -> None:
+    p.add_argument("--task", required=True, help="task name (see `replan-bench tasks`) or YAML path")
+    p.add_argument("--sim", default="pybullet", help="pybullet or sapien")
+    p.add_argument("--method", default="replan")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--num-envs", type=_positive_int, default=1, help="environments collecting at once")
+    p.add_argument("--out", default=None, help="run folder (default runs/<method>-<task>-<sim>-<budget>-s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--config", default=None, help="YAML file of config overrides (see replan/config.py)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_train)
+
+
 # ----------------------------------------------------------------------------------------------
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # exit 2 with one line, like every other user error
@@ -304,17 +338,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--update-readme", default=None, metavar="README.md",
                    help="replace the table between <!-- experts:begin/end --> markers")
     p.set_defaults(func=cmd_experts)
+
+    _add_train_options(sub.add_parser("train", help="train and evaluate a method (the default command)"))
+
+    p = sub.add_parser("diagnose", help="score a run's DRM against ground-truth segmentation (held-out episodes)")
+    p.add_argument("run", help="a run folder written by `replan-bench train`")
+    p.add_argument("--episodes", type=_positive_int, default=4)
+    p.set_defaults(func=cmd_diagnose)
     return parser
 
 
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0].startswith("--") and argv[0] not in ("--help", "-h"):
+        argv = ["train", *argv]  # `replan-bench --sim sapien --task pick_place` trains
     args = build_parser().parse_args(argv)
+    from replan.config import ConfigError
+    from replan.train import RunError
     from sims.scene import SceneError
     from sims.tasks import UnknownTaskError
 
     try:
         return args.func(args)
-    except (SceneError, UnknownTaskError, UserError) as exc:
+    except (SceneError, UnknownTaskError, UserError, ConfigError, RunError) as exc:
         print(f"replan-bench: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -24,16 +24,31 @@ Choices where the paper is silent (each a field of DRMConfig):
   alpha^fg = 1 - prod_i (1 - z_i^pres alpha_i) and the cells' colours are mixed by
   z^pres alpha exp(-depth);
 - z^where: scale = sigmoid(z_scale) of the image, centre = cell centre + tanh(z_shift) cells;
-- the known failure (the background swallows everything, or no cell turns on) is guarded the way
-  SPACE does: a low-capacity background latent, a background-only warm-up
-  (``bg_warmup_steps``), a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature
-  annealed from 2.5 to 0.5; :func:`decomposition_health` detects it (foreground fractions);
+- the known failure (the background swallows the objects, or no cell turns on) is guarded by
+  giving the background no room to draw moving things and by warm-ups that let the glimpses learn
+  before they must pay for themselves (each a DRMConfig field; measured on ``push``, 64 px):
+  * the background is a learned full-resolution static image (``bg_static``, started at the
+    per-pixel median of the training images: the table and obstacles under a fixed camera) plus
+    a 2-D latent decoded at 4x4 (``bg_decode_px``): it cannot follow the robot or the puck. The
+    stock SPACE-style 16x16 background absorbed the robot (robot IoU 0.06);
+  * the scale head starts at the scale prior (otherwise its KL, ~6,000 nats, swamps the first
+    steps and z^what collapses);
+  * for ``alpha_warmup_steps`` every glimpse is opaque over its box and for
+    ``pres_warmup_steps`` every cell is present, so glimpses learn to draw what they see; the
+    object branch's KL weight rises 0 -> 1 over ``object_kl_warmup_steps``; without these no cell
+    ever turned on. The foreground learns at 1e-3 (SPACE: 1e-5 over 100k+ steps, too slow here);
+  * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE;
+  * :func:`decomposition_health` reports the foreground fractions and cells on, and
+    ``replan/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both.
 
-Status (issue 3, not done): the model trains (~0.4 s a batch of 16 on one CPU core), but on
-random-exploration images of ``push`` it still falls into the known failure within ~250 steps
-(no cell on, the robot mask shrinking): the warm-ups and annealing need tuning, and the
-robot/object IoU targets are not met yet. Nothing uses it yet.
+Status (issue 3, not done). 1,500 steps of batch 16 on 1,000-2,000 random-exploration images,
+scored on held-out episodes with ``replan/diagnose.py``: robot IoU 0.73 (push, PyBullet) and 0.87
+(pusher_1, SAPIEN), above the 0.7 target. The object branch is unreliable: on push one run found
+the puck (object IoU 0.46, z^where position error 0.07 m) and another, with the median-started
+background, turned no cell on (IoU 0, error 0.14 m); on pusher_1 no cell turned on (its 0.012 m
+position error is no better than ignoring the image: the puck starts in a ~2 cm strip). The
+object targets (IoU 0.6, 0.02 m) are not met; REPlan cannot learn to push from these latents yet.
 """
 
 from __future__ import annotations
@@ -53,7 +68,7 @@ class DRMConfig:
     image_size: int = 64
     cell_px: int = 16  # G = image_size / cell_px: 4 x 4 cells at 64 px
     glimpse_px: int = 16
-    z_bg: int = 4
+    z_bg: int = 2
     z_ro_mask: int = 8
     z_ro_rgb: int = 8
     z_what: int = 16
@@ -69,8 +84,13 @@ class DRMConfig:
     scale_prior_mean: float = -2.0  # pre-sigmoid: ~12% of the image, a puck at 64 px
     scale_prior_std: float = 0.1
     shift_prior_std: float = 1.0
-    bg_warmup_steps: int = 500
-    lr_fg: float = 1e-4
+    bg_warmup_steps: int = 0  # background-only steps (SPACE); off: the static background needs none
+    object_kl_warmup_steps: int = 2_000  # the object branch's KL weight grows 0 -> 1 (against what-collapse)
+    alpha_warmup_steps: int = 400  # each glimpse opaque over its box: patches learn to draw what they see
+    pres_warmup_steps: int = 400  # every cell present (z_pres = 1) so glimpses learn what to draw
+    bg_decode_px: int = 4
+    bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)  # the background decoder's resolution (upsampled): its capacity
+    lr_fg: float = 1e-3
     lr_bg: float = 1e-3
     grad_clip: float = 1.0
 
@@ -164,7 +184,8 @@ class DRM(nn.Module):
         self.bg_encoder = _VectorEncoder(c.image_size, c.z_bg)
         # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
         # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
-        self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.image_size // 4)
+        self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
+        self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size)) if c.bg_static else None
         self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
         self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
         self.ro_rgb_decoder = _Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size, decode_size=c.image_size // 4)
@@ -173,6 +194,8 @@ class DRM(nn.Module):
         self.obj_encoder = _conv_encoder(128, downsamples)
         self.head_pres = nn.Conv2d(128, 1, 1)
         self.head_where = nn.Conv2d(128, 8, 1)  # mean/std of scale(2), shift(2)
+        with torch.no_grad():  # start at the scale prior, or its KL (~6,000 nats) swamps the first steps
+            self.head_where.bias[:2].fill_(c.scale_prior_mean)
         self.head_depth = nn.Conv2d(128, 2, 1)
         self.glimpse_encoder = _VectorEncoder(c.glimpse_px, c.z_what)
         self.glimpse_decoder = _Decoder(c.z_what, 4, c.glimpse_px, base_width=32)  # rgb + alpha logit
@@ -181,9 +204,19 @@ class DRM(nn.Module):
         self.register_buffer("cell_centres", centres.float())  # N,2 in [-1,1] (x, y)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
 
+    @torch.no_grad()
+    def init_background(self, images: torch.Tensor) -> None:
+        """Start the static background at the per-pixel median of training images (B,3,H,W in [0,1]):
+        with a fixed camera that is the table and the obstacles, which moving things rarely cover."""
+        if self.bg_static is not None:
+            median = images.median(dim=0, keepdim=True).values.clamp(0.02, 0.98)
+            self.bg_static.copy_(torch.log(median / (1 - median)))
+
     # -- parameter groups: SPACE trains the foreground slower than the background ----------------
     def optimizers(self):
         bg = list(self.bg_encoder.parameters()) + list(self.bg_decoder.parameters())
+        if self.bg_static is not None:
+            bg.append(self.bg_static)
         bg_ids = {id(p) for p in bg}
         fg = [p for p in self.parameters() if id(p) not in bg_ids]
         return torch.optim.Adam(fg, lr=self.config.lr_fg), torch.optim.Adam(bg, lr=self.config.lr_bg)
@@ -217,7 +250,10 @@ class DRM(nn.Module):
         # background
         bg_mu, bg_std = self.bg_encoder(images)
         z_bg = draw(bg_mu, bg_std)
-        rgb_bg = torch.sigmoid(self.bg_decoder(z_bg))
+        bg_logits = self.bg_decoder(z_bg)
+        if self.bg_static is not None:
+            bg_logits = bg_logits + self.bg_static
+        rgb_bg = torch.sigmoid(bg_logits)
         # robot
         ro_mu, ro_std = self.ro_encoder(images)
         z_ro = draw(ro_mu, ro_std)
@@ -240,6 +276,8 @@ class DRM(nn.Module):
             z_pres = RelaxedBernoulli(torch.tensor(tau), logits=pres_logit).rsample()
         else:
             z_pres = (pres_logit > 0).float()
+        if self.training and step < c.pres_warmup_steps:
+            z_pres = torch.ones_like(z_pres)
         # glimpses through the spatial transformer
         theta = self._theta(where.reshape(B * N, 4))
         grid = F.affine_grid(theta, (B * N, 3, g, g), align_corners=False)
@@ -251,6 +289,9 @@ class DRM(nn.Module):
         grid_back = F.affine_grid(inv, (B * N, 4, H, W), align_corners=False)
         pasted = F.grid_sample(glimpse_out, grid_back, align_corners=False).view(B, N, 4, H, W)
         rgb_cells, alpha_cells = pasted[:, :, :3], pasted[:, :, 3:]
+        if self.training and step < c.alpha_warmup_steps:
+            box = torch.ones(B * N, 1, g, g, device=images.device)
+            alpha_cells = F.grid_sample(box, grid_back, align_corners=False).view(B, N, 1, H, W)
         alpha_cells = alpha_cells * z_pres.view(B, N, 1, 1, 1)
         # compositing
         alpha_fg = 1 - torch.prod(1 - alpha_cells.clamp(0, 1 - 1e-5), dim=1)  # B,1,H,W
@@ -290,7 +331,8 @@ class DRM(nn.Module):
         loss_inter = (alpha_cells.sum(dim=1) * mask_robot).flatten(1).sum(1)
         p_cells = alpha_cells / (alpha_cells.sum(dim=1, keepdim=True) + 1e-8)
         loss_intra = (-(p_cells * torch.log(p_cells + 1e-8)).sum(dim=1) * alpha_fg).flatten(1).sum(1)
-        elbo = log_likelihood - kl_bg - kl_robot - kl_pres - kl_where - kl_depth - kl_what
+        kl_weight = min(1.0, step / c.object_kl_warmup_steps) if (self.training and c.object_kl_warmup_steps) else 1.0
+        elbo = log_likelihood - kl_bg - kl_robot - kl_weight * (kl_pres + kl_where + kl_depth + kl_what)
         loss = (-elbo + c.alpha_inter * loss_inter + c.alpha_intra * loss_intra).mean()
         losses = {
             "loss": loss, "elbo": elbo.mean(), "log_likelihood": log_likelihood.mean(),
@@ -319,6 +361,29 @@ class DRM(nn.Module):
         return {f"drm/{k}": float(v.detach()) for k, v in out.losses.items()}
 
     @torch.no_grad()
+    def state_latent(self, images: torch.Tensor, n_objects: int) -> torch.Tensor:
+        """REPlan's state latent (Sec. III-B: REM's input), from the encoders alone: the robot mask
+        latent z^{ro,m} (mean) followed by z^{obj,where} (x, y centre, mean) of the ``n_objects``
+        cells with the highest z^pres logit.
+
+        Choice (REFERENCES.md hazard 1, object-cell identity): the chosen cells are ordered by
+        their place in the grid's raster order, not tracked, so with several objects two can swap
+        slots when they cross a row; with one object (the pushers) there is nothing to swap.
+        """
+        c = self.config
+        self.eval()
+        ro_mu, _ = self.ro_encoder(images)
+        parts = [ro_mu[..., : c.z_ro_mask]]
+        if n_objects > 0:
+            feat = self.obj_encoder(images)
+            pres_logit = self.head_pres(feat).flatten(2).transpose(1, 2).squeeze(-1)  # B,N
+            shift = self.head_where(feat).flatten(2).transpose(1, 2)[..., 2:4]  # means of the shift
+            centre = self.cell_centres + torch.tanh(shift) * (2.0 / c.grid)
+            top = torch.topk(pres_logit, n_objects, dim=1).indices.sort(dim=1).values
+            parts.append(torch.gather(centre, 1, top.unsqueeze(-1).expand(-1, -1, 2)).flatten(1))
+        return torch.cat(parts, dim=1)
+
+    @torch.no_grad()
     def encode(self, images: torch.Tensor) -> DRMOutput:
         self.eval()
         return self(images, sample=False)
@@ -336,3 +401,4 @@ def decomposition_health(out: DRMOutput) -> dict[str, float]:
         "object_fraction": float(out.mask_objects.mean()),
         "cells_on": float(out.z_pres.sum(1).float().mean()),
     }
+

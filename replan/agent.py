@@ -1,0 +1,184 @@
+"""REPlan as a ``Method``: DRM latents, REM-scored CEM subgoals, curiosity bonus, TD3 + HER (Algorithm 1).
+
+- Representation: DRM (Sec. III-A) trained on random-exploration images, then frozen; the state
+  latent is ``DRM.state_latent`` (z^{ro,m} and each object's z^{obj,where}).
+- Planning (Eq. 8-9): at the start of each of the N+1 segments of t_n = T/(N+1) steps, CEM plans
+  the remaining subgoals from the current latent to the goal latent with REM's reachability; the
+  policy pursues the first one; the last segment pursues the goal itself. Candidate subgoals are
+  projected onto the nearest latent of a state seen so far (the data manifold).
+- Curiosity (Eq. 10-11): one episodic memory per environment, reset at each episode's start; the
+  bonus is stored with the transition.
+- Policy (Eq. 12): TD3 + HER on latents, reward -||z_{t+1} - z_g||_1 + b; HER relabels with future
+  achieved latents and with generated goals drawn from the latents of seen states.
+- REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
+
+Choices where the paper is silent: the seen-state pool (manifold and generated goals) keeps the
+exploration latents plus a ring of the most recent collected latents (``POOL_CAPACITY``); REM
+trains on the trajectories of the epoch's episodes together with earlier ones still in the
+buffer (the last ``REM_EPISODES``), so an epoch of 1-5 episodes still gives varied pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from replan.config import RunConfig
+from replan.curiosity import EpisodicCuriosity
+from replan.drm import DRM, decomposition_health, images_to_tensor
+from replan.method import EnvSpec, Method
+from replan.planner import CEMPlanner
+from replan.rem import REM
+from replan.td3 import TD3
+
+POOL_CAPACITY = 20_000
+REM_EPISODES = 50
+PROJECTION_SAMPLE = 4_096
+ENCODE_BATCH = 64
+
+
+class REPlan(Method):
+    name = "replan"
+
+    def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
+        self.config, self.spec = config, spec
+        torch.manual_seed(seed)
+        self.drm = DRM(config.drm)
+        self.drm_optimizers = self.drm.optimizers()
+        self.latent_dim = config.drm.z_ro_mask + 2 * spec.n_objects
+        self.rem = REM(self.latent_dim, spec.horizon, config.rem)
+        self.td3 = TD3(self.latent_dim, self.latent_dim, spec.action_dim, config.td3)
+        self.pool = np.zeros((0, self.latent_dim), dtype=np.float32)
+        self.rng = np.random.default_rng(seed)
+        self.n_subgoals = config.planner.n_subgoals
+        self.segment = max(1, spec.horizon // (self.n_subgoals + 1))
+        self.use_curiosity = config.curiosity_enabled
+        self._planners: list[CEMPlanner] = []
+        self._memories: list[EpisodicCuriosity] = []
+        self._goal = self._current = None
+        self.frozen = False
+
+    # -- representation --------------------------------------------------------------------------
+    def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:
+        """``steps`` more DRM training steps on random batches of ``images``."""
+        metrics = {}
+        if int(self.drm.step) == 0:
+            sample = images[rng.choice(len(images), size=min(len(images), 512), replace=False)]
+            self.drm.init_background(images_to_tensor(sample))
+        for _ in range(steps):
+            batch = images[rng.integers(0, len(images), size=self.config.budget.representation_batch)]
+            metrics = self.drm.train_step(images_to_tensor(batch), self.drm_optimizers)
+        return metrics
+
+    def finish_representation(self, images: np.ndarray) -> dict[str, float]:
+        """Freeze DRM; its latents of the exploration images seed the seen-state pool."""
+        self._freeze()
+        self.pool = self.encode(images)
+        out = self.drm.encode(images_to_tensor(images[:64]))
+        return {f"drm/{k}": v for k, v in decomposition_health(out).items()}
+
+    def _freeze(self) -> None:
+        self.frozen = True
+        self.drm.eval()
+        for p in self.drm.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        chunks = []
+        for i in range(0, len(images), ENCODE_BATCH):
+            chunks.append(self.drm.state_latent(images_to_tensor(images[i: i + ENCODE_BATCH]), self.spec.n_objects).numpy())
+        return np.concatenate(chunks).astype(np.float32)
+
+    # -- acting -----------------------------------------------------------------------------------
+    def _project(self, latents: np.ndarray) -> np.ndarray:
+        pool = self.pool
+        if len(pool) > PROJECTION_SAMPLE:
+            pool = pool[self.rng.integers(0, len(pool), size=PROJECTION_SAMPLE)]
+        d = ((latents[:, None, :] - pool[None, :, :]) ** 2).sum(-1)
+        return pool[d.argmin(axis=1)]
+
+    def _planner(self, i: int) -> CEMPlanner:
+        while len(self._planners) <= i:
+            self._planners.append(CEMPlanner(self.rem.reachability, self.latent_dim, self.config.planner,
+                                             project=self._project, seed=int(self.rng.integers(2**31))))
+        return self._planners[i]
+
+    def _memory(self, i: int) -> EpisodicCuriosity:
+        while len(self._memories) <= i:
+            self._memories.append(EpisodicCuriosity(self.rem.reachability, self.latent_dim, self.config.curiosity,
+                                                    seed=int(self.rng.integers(2**31))))
+        return self._memories[i]
+
+    def start_episodes(self, z: np.ndarray, z_goal: np.ndarray, explore: bool) -> None:
+        self._goal = z_goal.astype(np.float32)
+        self._current = self._goal.copy()
+        for i in range(len(z)):
+            self._planner(i).reset()
+            self._memory(i).reset()
+
+    def subgoal_plan(self, i: int, z: np.ndarray, remaining: int) -> np.ndarray:
+        return self._planner(i).plan(z, self._goal[i], remaining)
+
+    def act(self, z, t, explore, rng):
+        if t % self.segment == 0:
+            remaining = self.n_subgoals - t // self.segment
+            for i in range(len(z)):
+                self._current[i] = self.subgoal_plan(i, z[i], remaining)[0] if remaining > 0 else self._goal[i]
+        action = self.td3.select_action(z, self._current, rng if explore else None)
+        return action, self._current.copy()
+
+    def bonus(self, z_next):
+        if not self.use_curiosity:
+            return np.zeros(len(z_next), dtype=np.float32)
+        return np.array([self._memory(i).bonus(z) for i, z in enumerate(z_next)], dtype=np.float32)
+
+    def latent_reward(self, achieved, goal):
+        return -np.abs(achieved - goal).sum(axis=-1)
+
+    def goal_sampler(self, rng):
+        return lambda n: self.pool[rng.integers(0, len(self.pool), size=n)]
+
+    # -- learning ---------------------------------------------------------------------------------
+    def train_epoch(self, buffer, trajectories, rng):
+        self.pool = np.concatenate([self.pool, trajectories.reshape(-1, self.latent_dim)])[-POOL_CAPACITY:]
+        budget = self.config.budget
+        recent = buffer.obs[: len(buffer)]
+        order = (np.arange(len(buffer)) - buffer.next_index) % max(len(buffer), 1)  # oldest first
+        recent = recent[np.argsort(order)][-REM_EPISODES:]
+        metrics = {}
+        for _ in range(budget.rem_steps_per_epoch):
+            metrics.update(self.rem.train_step(recent, rng))
+        metrics["charts/rem_accuracy_latest"] = self.rem.accuracy(trajectories, rng, n=512)
+        sampler = self.goal_sampler(rng)
+        for _ in range(budget.policy_updates_per_epoch):
+            batch = buffer.sample(budget.batch_size, self.latent_reward, rng, goal_generator=sampler)
+            metrics.update(self.td3.train(batch))
+        return metrics
+
+    def figures(self, folder, images):
+        from replan.figures import drm_decomposition
+
+        pick = np.linspace(0, len(images) - 1, 4).astype(int)
+        drm_decomposition(self.drm, images[pick], folder / "drm_decomposition.png")
+        return ["drm_decomposition.png"]
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "drm": self.drm.state_dict(),
+            "drm_optimizers": [o.state_dict() for o in self.drm_optimizers],
+            "rem": self.rem.state_dict(), "td3": self.td3.state_dict(), "pool": self.pool,
+            "rng": self.rng.bit_generator.state, "frozen": self.frozen,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.drm.load_state_dict(state["drm"])
+        for optimizer, s in zip(self.drm_optimizers, state["drm_optimizers"]):
+            optimizer.load_state_dict(s)
+        self.rem.load_state_dict(state["rem"])
+        self.td3.load_state_dict(state["td3"])
+        self.pool = state["pool"]
+        self.rng.bit_generator.state = state["rng"]
+        if state["frozen"]:
+            self._freeze()

@@ -1,0 +1,190 @@
+"""A training run's configuration: budgets, method settings and YAML overrides.
+
+A run is (method, task, sim, seed, budget). ``RunConfig`` holds everything that decides what the
+run does; it is written to the run folder as ``config.yaml`` and compared on ``--resume`` (a
+resumed run must be the same experiment). ``--config overrides.yaml`` changes any field, nested
+by section, e.g.::
+
+    budget:
+      epochs: 20
+    planner:
+      n_subgoals: 2
+    td3:
+      lr_actor: 0.001
+
+Budgets (Sec. IV of the paper for ``paper``):
+
+- ``smoke``: the whole pipeline in about a minute on 2 CPU cores (the end-to-end tests use it);
+- ``quick``: about an hour on 2 CPU cores; shows learning on ``push`` and ``pusher_1``;
+- ``paper``: 500-step episodes, 5 episodes per epoch, 1500 epochs (2000 for ``pusher_2`` and
+  ``pick_place``, as the paper's tasks 2 and 3), 30 evaluation goals, 128x128 images; for a GPU
+  or a cluster.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from replan.curiosity import CuriosityConfig
+from replan.drm import DRMConfig
+from replan.her import HERConfig
+from replan.planner import PlannerConfig
+from replan.rem import REMConfig
+from replan.td3 import TD3Config
+
+
+class ConfigError(ValueError):
+    """A bad configuration value or override file (a user error: exit 2)."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    name: str
+    exploration_episodes: int  # random-policy episodes whose images train the representation
+    representation_steps: int  # DRM (or VAE) training steps on those images
+    representation_batch: int
+    epochs: int
+    episodes_per_epoch: int
+    random_epochs: int  # epochs whose actions are uniformly random (TD3's warm-up)
+    policy_updates_per_epoch: int
+    rem_steps_per_epoch: int
+    batch_size: int
+    eval_goals: int
+    eval_every: int  # epochs between evaluations (the last epoch is always evaluated)
+    horizon: int | None = None  # None: the task file's horizon
+    image_size: int = 64
+    epochs_long_tasks: int | None = None  # pusher_2 / pick_place in the paper budget
+
+
+BUDGETS: dict[str, Budget] = {
+    "smoke": Budget("smoke", exploration_episodes=2, representation_steps=20, representation_batch=8,
+                    epochs=2, episodes_per_epoch=1, random_epochs=1, policy_updates_per_epoch=20,
+                    rem_steps_per_epoch=10, batch_size=64, eval_goals=2, eval_every=1, horizon=40),
+    "quick": Budget("quick", exploration_episodes=40, representation_steps=3000, representation_batch=16,
+                    epochs=60, episodes_per_epoch=2, random_epochs=3, policy_updates_per_epoch=200,
+                    rem_steps_per_epoch=100, batch_size=256, eval_goals=10, eval_every=10),
+    "paper": Budget("paper", exploration_episodes=200, representation_steps=100_000, representation_batch=16,
+                    epochs=1500, episodes_per_epoch=5, random_epochs=10, policy_updates_per_epoch=1000,
+                    rem_steps_per_epoch=500, batch_size=256, eval_goals=30, eval_every=50, horizon=500,
+                    image_size=128, epochs_long_tasks=2000),
+}
+LONG_TASKS = ("pusher_2", "pick_place")
+METHODS = ("replan",)  # each a `Method` built by replan.train.make_method
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    method: str = "replan"
+    task: str = "push"
+    sim: str = "pybullet"
+    seed: int = 0
+    num_envs: int = 1
+    budget: Budget = BUDGETS["smoke"]
+    random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
+    curiosity_enabled: bool = True
+    drm: DRMConfig = field(default_factory=DRMConfig)
+    rem: REMConfig = field(default_factory=REMConfig)
+    curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+    her: HERConfig = field(default_factory=lambda: HERConfig(future_p=0.7, generated_p=0.1))
+
+    def epochs(self) -> int:
+        b = self.budget
+        if b.epochs_long_tasks is not None and Path(self.task).stem in LONG_TASKS:
+            return b.epochs_long_tasks
+        return b.epochs
+
+    def to_dict(self) -> dict:
+        return _plain(dataclasses.asdict(self))
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _replace(obj, overrides: dict, where: str):
+    """dataclasses.replace, recursively, with one clear error per unknown or mistyped key."""
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where or 'the override file'} must be a mapping, got {type(overrides).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    changes = {}
+    for key, value in overrides.items():
+        path = f"{where}.{key}" if where else str(key)
+        if key not in fields:
+            raise ConfigError(f"unknown config key {path!r}; known keys here: {', '.join(sorted(fields))}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = _replace(current, value, path)
+            continue
+        changes[key] = _coerce(current, value, path)
+    return dataclasses.replace(obj, **changes)
+
+
+def _coerce(current, value, path: str):
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key {path!r} takes true or false, got {value!r}")
+        return value
+    if isinstance(current, int) and not isinstance(value, bool) and isinstance(value, int):
+        return value
+    if isinstance(current, float) and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, list) and (current is None or isinstance(current, tuple)):
+        return tuple(value)
+    if current is None or value is None or isinstance(value, type(current)):
+        return value
+    raise ConfigError(f"config key {path!r} takes a {type(current).__name__}, got {value!r}")
+
+
+def load_overrides(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist; pass a YAML file of overrides")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {exc}".splitlines()[0]) from None
+    return data or {}
+
+
+def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_envs: int = 1,
+                 overrides: dict | None = None) -> RunConfig:
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if budget not in BUDGETS:
+        raise ConfigError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
+    if num_envs < 1:
+        raise ConfigError(f"--num-envs must be at least 1, got {num_envs}")
+    config = RunConfig(method=method, task=task, sim=sim, seed=seed, num_envs=num_envs, budget=BUDGETS[budget])
+    if BUDGETS[budget].image_size != config.drm.image_size:
+        config = dataclasses.replace(config, drm=dataclasses.replace(
+            config.drm, image_size=BUDGETS[budget].image_size,
+            cell_px=config.drm.cell_px * BUDGETS[budget].image_size // config.drm.image_size,
+            glimpse_px=config.drm.glimpse_px * BUDGETS[budget].image_size // config.drm.image_size))
+    if overrides:
+        overrides = dict(overrides)
+        if "budget" in overrides:  # a budget override edits the chosen budget's fields
+            overrides["budget"] = {"name": f"{budget}+overrides", **overrides["budget"]}
+        config = _replace(config, overrides, "")
+    return config
+
+
+def config_to_yaml(config: RunConfig) -> str:
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)
+
+
+def config_from_dict(data: dict) -> RunConfig:
+    """Inverse of ``to_dict`` (for ``--resume``)."""
+    base = RunConfig(budget=BUDGETS["smoke"])
+    data = dict(data)
+    budget = Budget(**data.pop("budget"))
+    return dataclasses.replace(_replace(base, data, ""), budget=budget)

@@ -1,0 +1,146 @@
+"""A run folder: everything one training run writes, written so that a kill never corrupts it.
+
+    <out>/
+      config.yaml        the resolved RunConfig (compared on --resume)
+      provenance.json    package and simulator versions, dt, seed, git commit, task file hash
+      metrics.jsonl      one JSON object per epoch (also in tb/ for TensorBoard)
+      checkpoint.pt      the latest resumable state (written after every epoch)
+      eval.json          the final evaluation on the fixed goal set
+      figures/           learning curve, DRM decomposition, REM heatmap, subgoals
+      eval.mp4           the first evaluation episode (camera | goal image)
+
+Every file is written to a temporary name and renamed into place (atomic on POSIX), so an
+interrupted run leaves the previous version of each file, never half of one. ``metrics.jsonl``
+is rewritten, not appended, when a resumed run drops the epochs after its checkpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import tempfile
+from contextlib import contextmanager
+from importlib import metadata
+from pathlib import Path
+
+CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
+
+
+@contextmanager
+def atomic_path(final: Path):
+    """Yield a temporary path next to ``final``; move it into place only on success."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.stem}.", suffix=final.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, final)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_json(path: Path, data) -> None:
+    write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=Path(__file__).parent,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance(task_file: Path, scene, seed: int, sim: str) -> dict:
+    versions = {}
+    for package in ("replan-bench", "torch", "numpy", "gymnasium", "pybullet", "sapien", "mani-skill"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "versions": versions,
+        "python": platform.python_version(),
+        "machine": f"{platform.machine()} ({os.cpu_count()} cores)",
+        "sim": sim,
+        "dt": scene.physics.dt,
+        "substeps": scene.physics.substeps,
+        "control_dt": scene.physics.control_dt,
+        "seed": seed,
+        "git_commit": _git_commit(),
+        "task_file": str(task_file),
+        "task_file_sha256": hashlib.sha256(Path(task_file).read_bytes()).hexdigest(),
+    }
+
+
+class RunFolder:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.figures = self.path / "figures"
+        self._writer = None
+
+    def exists(self) -> bool:
+        return (self.path / CONFIG).is_file()
+
+    def has_checkpoint(self) -> bool:
+        return (self.path / CHECKPOINT).is_file()
+
+    # -- metrics --------------------------------------------------------------------------------
+    def metrics(self) -> list[dict]:
+        path = self.path / METRICS
+        if not path.is_file():
+            return []
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+    def log_metrics(self, row: dict) -> None:
+        rows = [r for r in self.metrics() if r.get("epoch") != row.get("epoch")] + [row]
+        write_text(self.path / METRICS, "".join(json.dumps(r) + "\n" for r in rows))
+        writer = self._tensorboard()
+        for key, value in row.items():
+            if isinstance(value, int | float) and key != "epoch":
+                writer.add_scalar(key, value, global_step=row.get("env_steps", row.get("epoch", 0)))
+        writer.flush()
+
+    def truncate_metrics(self, last_epoch: int) -> None:
+        """Drop rows written after the checkpoint a resumed run restarts from."""
+        rows = [r for r in self.metrics() if r.get("epoch", -1) <= last_epoch]
+        write_text(self.path / METRICS, "".join(json.dumps(r) + "\n" for r in rows))
+
+    def _tensorboard(self):
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.path / "tb"))
+        return self._writer
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self, state: dict) -> None:
+        import torch
+
+        with atomic_path(self.path / CHECKPOINT) as tmp:
+            torch.save(state, tmp)
+
+    def load_checkpoint(self) -> dict:
+        import torch
+
+        return torch.load(self.path / CHECKPOINT, map_location="cpu", weights_only=False)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None

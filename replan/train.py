@@ -1,0 +1,310 @@
+"""The training run: Algorithm 1's stages over N environments at once, resumable, into a run folder.
+
+    exploration  random-policy episodes; their images train the representation
+    representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps
+    epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
+                 then ``method.train_epoch``; a checkpoint after every epoch
+    evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
+
+Collection is vectorised from the start (issue 6): ``num_envs`` copies of the task run in worker
+processes (gymnasium's ``AsyncVectorEnv``; one env runs in-process) and every method acts on a
+batch. A run killed at any point resumes from its last checkpoint with ``--resume`` and loses at
+most one epoch (or one representation chunk). The evaluation goal set depends only on the task
+and the seed (``evaluation_seeds``), so every method is compared on the same goals.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+import torch
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+from tqdm.auto import tqdm
+
+import sims
+from replan.config import RunConfig, config_from_dict, config_to_yaml
+from replan.exploration import StickyRandomActions
+from replan.her import HERReplayBuffer
+from replan.method import EnvSpec, Method
+from replan.run_folder import (
+    CONFIG,
+    EVAL,
+    PROVENANCE,
+    RunFolder,
+    atomic_path,
+    provenance,
+    write_json,
+    write_text,
+)
+from sims.tasks import resolve_task
+
+REPRESENTATION_CHUNK = 250
+EVAL_SEED_BASE = 1_000_000
+
+
+class RunError(ValueError):
+    """A user-facing problem with a run (exit 2): resuming a different experiment, a missing checkpoint."""
+
+
+def evaluation_seeds(seed: int, n: int) -> list[int]:
+    """The fixed goal set of run seed ``seed``: the same for every method and both simulators."""
+    return [EVAL_SEED_BASE + 1000 * seed + i for i in range(n)]
+
+
+# -- environments ---------------------------------------------------------------------------------
+def task_scene(config: RunConfig):
+    scene = sims.load_task(config.task)
+    if config.budget.horizon is not None:
+        scene = scene.model_copy(update={"horizon": config.budget.horizon})
+    return scene
+
+
+def make_envs(config: RunConfig, scene) -> gym.vector.VectorEnv:
+    factory = functools.partial(sims.make, scene, sim=config.sim, obs_mode="rgb", image_size=config.budget.image_size)
+    fns = [factory] * config.num_envs
+    if config.num_envs == 1:
+        return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
+    return AsyncVectorEnv(fns, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+
+
+def env_spec(scene, config: RunConfig) -> EnvSpec:
+    n_objects = sum(1 for name in scene.goal_targets if name != "ee")
+    return EnvSpec(image_size=config.budget.image_size, action_dim=scene.action_dim, horizon=scene.horizon,
+                   n_objects=n_objects)
+
+
+@dataclass
+class Episodes:
+    latents: np.ndarray  # N, T+1, D
+    actions: np.ndarray  # N, T, A
+    goals: np.ndarray  # N, T, D (what the policy was conditioned on)
+    bonus: np.ndarray  # N, T
+    success: np.ndarray  # N (planar object-goal distance < radius at the last step)
+    final_distance: np.ndarray  # N
+    frames: list | None = None  # camera | goal images of env 0, when recorded
+
+
+def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generator) -> np.ndarray:
+    obs, _ = envs.reset(seed=seeds)
+    images = [obs["observation"]]
+    policy = StickyRandomActions(len(seeds), envs.single_action_space.shape[0], rng)
+    for _ in range(horizon):
+        obs, *_ = envs.step(policy())
+        images.append(obs["observation"])
+    return np.concatenate(images, axis=0)
+
+
+def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
+                 random_action_p: float, rng: np.random.Generator, record: bool = False) -> Episodes:
+    obs, _ = envs.reset(seed=seeds)
+    goal_images = np.stack(envs.get_attr("goal_image"))
+    z = method.encode(obs["observation"])
+    method.start_episodes(z, method.encode(goal_images), explore)
+    latents, actions, goals, bonus = [z], [], [], []
+    frames = [np.concatenate([obs["observation"][0], goal_images[0]], axis=1)] if record else None
+    info = {}
+    for t in range(horizon):
+        action, goal = method.act(z, t, explore, rng)
+        if random_actions:
+            action = rng.uniform(-1, 1, size=action.shape).astype(np.float32)
+        elif explore and random_action_p > 0:
+            swap = rng.random(len(action)) < random_action_p
+            action[swap] = rng.uniform(-1, 1, size=action[swap].shape)
+        obs, _, _, _, info = envs.step(action)
+        z = method.encode(obs["observation"])
+        bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
+        latents.append(z)
+        actions.append(action)
+        goals.append(goal)
+        if record:
+            frames.append(np.concatenate([obs["observation"][0], goal_images[0]], axis=1))
+    return Episodes(
+        latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
+        bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),
+        final_distance=np.asarray(info["object_goal_distance"], dtype=np.float64), frames=frames,
+    )
+
+
+def evaluate(envs, method: Method, config: RunConfig, horizon: int, rng: np.random.Generator,
+             video: str | None = None) -> dict:
+    seeds = evaluation_seeds(config.seed, config.budget.eval_goals)
+    n = config.num_envs
+    success, distance, frames = [], [], None
+    for start in range(0, len(seeds), n):
+        batch = seeds[start: start + n]
+        batch = batch + [batch[-1]] * (n - len(batch))  # pad the last batch; extras are dropped
+        ep = run_episodes(envs, method, batch, horizon, explore=False, random_actions=False, random_action_p=0.0,
+                          rng=rng, record=video is not None and start == 0)
+        keep = min(n, len(seeds) - start)
+        success.extend(ep.success[:keep].tolist())
+        distance.extend(ep.final_distance[:keep].tolist())
+        frames = frames or ep.frames
+    if video is not None and frames:
+        with atomic_path(video) as tmp:
+            imageio.mimwrite(tmp, [np.kron(f, np.ones((4, 4, 1), dtype=np.uint8)) for f in frames], fps=20,
+                             format="FFMPEG", macro_block_size=1)
+    return {"success_rate": float(np.mean(success)), "final_distance": float(np.mean(distance)),
+            "goals": len(seeds), "seeds": seeds, "success": success, "final_distances": distance}
+
+
+# -- the run --------------------------------------------------------------------------------------
+def make_method(config: RunConfig, spec: EnvSpec) -> Method:
+    from replan.agent import REPlan
+
+    methods = {"replan": REPlan}
+    if config.method not in methods:
+        raise RunError(f"unknown method {config.method!r}; choose one of {', '.join(methods)}")
+    return methods[config.method](config, spec, config.seed)
+
+
+def _rng_state(rng: np.random.Generator) -> dict:
+    return {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()}
+
+
+def _restore_rng(rng: np.random.Generator, state: dict) -> None:
+    rng.bit_generator.state = state["numpy"]
+    torch.set_rng_state(state["torch"])
+
+
+def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunConfig:
+    """A new run writes its config; ``--resume`` checks that the folder holds the same experiment."""
+    import yaml
+
+    if folder.exists():
+        saved = config_from_dict(yaml.safe_load((folder.path / CONFIG).read_text()))
+        if not resume:
+            raise RunError(f"{folder.path} already holds a run; pass --resume to continue it or choose another --out")
+        if saved != config:
+            raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one); "
+                           "resume with the same options, or choose another --out")
+        return saved
+    if resume and not folder.path.exists():
+        raise RunError(f"nothing to resume: {folder.path} does not exist")
+    write_text(folder.path / CONFIG, config_to_yaml(config))
+    return config
+
+
+def train(config: RunConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
+    torch.set_num_threads(1)
+    folder = RunFolder(out)
+    config = prepare_folder(folder, config, resume)
+    scene = task_scene(config)
+    spec = env_spec(scene, config)
+    write_json(folder.path / PROVENANCE, provenance(resolve_task(config.task), scene, config.seed, config.sim))
+    rng = np.random.default_rng(config.seed)
+    torch.manual_seed(config.seed)
+    method = make_method(config, spec)
+    budget, horizon = config.budget, scene.horizon
+    buffer = HERReplayBuffer(horizon, method.latent_dim, method.latent_dim, spec.action_dim, config.her)
+    state = {"stage": "representation", "representation_step": 0, "epoch": 0, "env_steps": 0, "wall_s": 0.0}
+    if folder.has_checkpoint():
+        checkpoint = folder.load_checkpoint()
+        method.load_state_dict(checkpoint["method"])
+        buffer.load_state_dict(checkpoint["buffer"])
+        _restore_rng(rng, checkpoint["rng"])
+        state = checkpoint["state"]
+        folder.truncate_metrics(state["epoch"])
+    started = time.monotonic() - state["wall_s"]
+
+    def checkpoint_now() -> None:
+        state["wall_s"] = time.monotonic() - started
+        folder.save_checkpoint({"method": method.state_dict(), "buffer": buffer.state_dict(), "rng": _rng_state(rng),
+                                "state": state})
+
+    envs = make_envs(config, scene)
+    try:
+        images = _exploration_images(folder, envs, config, horizon, rng, progress)
+        if state["stage"] == "representation":
+            _fit_representation(method, images, state, budget, rng, checkpoint_now, progress)
+            metrics = method.finish_representation(images)
+            state["stage"] = "epochs"
+            state["representation"] = metrics
+            checkpoint_now()
+        epochs = config.epochs()
+        bar = tqdm(total=epochs, initial=state["epoch"], desc="RL epochs", unit="epoch", disable=not progress)
+        while state["epoch"] < epochs:
+            epoch = state["epoch"] + 1
+            row = _train_one_epoch(envs, method, buffer, config, horizon, epoch, rng)
+            state["env_steps"] += row["episodes"] * horizon
+            if epoch % budget.eval_every == 0 or epoch == epochs:
+                result = evaluate(envs, method, config, horizon, rng)
+                row.update({"eval/success_rate": result["success_rate"], "eval/final_distance": result["final_distance"]})
+            state["epoch"] = epoch
+            row.update({"epoch": epoch, "env_steps": state["env_steps"], "wall_s": time.monotonic() - started})
+            folder.log_metrics(row)
+            checkpoint_now()
+            bar.update(1)
+            bar.set_postfix(success=f"{row['train/success_rate']:.2f}")
+        bar.close()
+        result = evaluate(envs, method, config, horizon, rng, video=str(folder.path / "eval.mp4"))
+    finally:
+        envs.close()
+        folder.close()
+    result.update({"method": config.method, "task": config.task, "sim": config.sim, "seed": config.seed,
+                   "budget": budget.name, "env_steps": state["env_steps"], "epochs": state["epoch"],
+                   "wall_s": time.monotonic() - started, "representation": state.get("representation", {})})
+    write_json(folder.path / EVAL, result)
+    from replan.figures import learning_curve
+
+    learning_curve(folder.metrics(), folder.figures / "learning_curve.png",
+                   f"{config.method} on {config.task} ({config.sim})")
+    method.figures(folder.figures, images)
+    return result
+
+
+def _exploration_images(folder: RunFolder, envs, config: RunConfig, horizon: int, rng, progress: bool) -> np.ndarray:
+    """The random-exploration images, collected once and kept in the run folder for resuming."""
+    path = folder.path / "exploration.npz"
+    if path.is_file():
+        return np.load(path)["images"]
+    n, episodes = config.num_envs, config.budget.exploration_episodes
+    batches = []
+    seed_rng = np.random.default_rng([config.seed, 1])
+    for _ in tqdm(range(0, episodes, n), desc="exploration", unit="batch", disable=not progress):
+        seeds = [int(s) for s in seed_rng.integers(0, 2**31 - 1, size=n)]
+        batches.append(explore_images(envs, seeds, horizon, rng))
+    images = np.concatenate(batches)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, images=images)
+    return images
+
+
+def _fit_representation(method, images, state, budget, rng, checkpoint_now, progress) -> None:
+    bar = tqdm(total=budget.representation_steps, initial=state["representation_step"], desc="representation",
+               unit="step", disable=not progress)
+    while state["representation_step"] < budget.representation_steps:
+        steps = min(REPRESENTATION_CHUNK, budget.representation_steps - state["representation_step"])
+        metrics = method.fit_representation(images, steps, rng)
+        state["representation_step"] += steps
+        checkpoint_now()
+        bar.update(steps)
+        if "drm/loss" in metrics:
+            bar.set_postfix(loss=f"{metrics['drm/loss']:.1f}")
+    bar.close()
+
+
+def _train_one_epoch(envs, method, buffer, config: RunConfig, horizon: int, epoch: int, rng) -> dict:
+    budget, n = config.budget, config.num_envs
+    random_actions = epoch <= budget.random_epochs
+    collected: list[Episodes] = []
+    for _ in range(0, budget.episodes_per_epoch, n):
+        seeds = [int(s) for s in rng.integers(0, 2**31 - 1, size=n)]
+        ep = run_episodes(envs, method, seeds, horizon, explore=True, random_actions=random_actions,
+                          random_action_p=config.random_action_p, rng=rng)
+        for i in range(n):
+            buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
+        collected.append(ep)
+    trajectories = np.concatenate([e.latents for e in collected])
+    metrics = method.train_epoch(buffer, trajectories, rng)
+    return {
+        **metrics,
+        "episodes": len(trajectories),
+        "train/success_rate": float(np.mean(np.concatenate([e.success for e in collected]))),
+        "train/final_distance": float(np.mean(np.concatenate([e.final_distance for e in collected]))),
+        "train/bonus_mean": float(np.mean(np.concatenate([e.bonus for e in collected]))),
+    }

@@ -1,0 +1,131 @@
+"""The training run end to end under the ``smoke`` budget: run folder, resume after a kill, options, errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+import replan.train as train_module
+from replan.cli import main
+from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from replan.train import RunError, evaluation_seeds, train
+
+RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json", "eval.mp4",
+             "figures/learning_curve.png", "figures/drm_decomposition.png")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sim", ["pybullet", "sapien"])
+def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
+    out = tmp_path / "run"
+    assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--out", str(out), "--no-progress"]) == 0
+    for name in RUN_FILES:
+        assert (out / name).is_file(), name
+    result = json.loads((out / "eval.json").read_text())
+    assert result["goals"] == BUDGETS["smoke"].eval_goals
+    assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
+    assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2]
+    assert rows[-1]["env_steps"] == 2 * BUDGETS["smoke"].horizon
+    provenance = json.loads((out / "provenance.json").read_text())
+    assert provenance["sim"] == sim and provenance["versions"]["torch"] and len(provenance["task_file_sha256"]) == 64
+    table = capsys.readouterr().out
+    assert "replan" in table and "push" in table and sim in table
+
+    assert main(["diagnose", str(out), "--episodes", "1"]) == 0
+    scores = json.loads((out / "diagnose.json").read_text())
+    for key in ("robot_iou", "object_iou"):
+        assert 0.0 <= scores[key] <= 1.0
+    assert scores["object_position_error_m"] >= 0 and scores["reconstruction_mse"] > 0
+    assert (out / "figures" / "drm_decomposition_heldout.png").is_file()
+
+
+def test_diagnose_needs_a_run_folder(tmp_path, capsys):
+    assert main(["diagnose", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is not a run folder" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch):
+    config = build_config("replan", "push", "pybullet", 3, "smoke")
+    real_epoch = train_module._train_one_epoch
+    calls = []
+
+    def dies_in_epoch_two(envs, method, buffer, config, horizon, epoch, rng):
+        calls.append(epoch)
+        if epoch == 2:
+            raise KeyboardInterrupt  # killed mid-epoch
+        return real_epoch(envs, method, buffer, config, horizon, epoch, rng)
+
+    monkeypatch.setattr(train_module, "_train_one_epoch", dies_in_epoch_two)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, str(tmp_path), progress=False)
+    assert not (tmp_path / "eval.json").exists()
+    assert [json.loads(line)["epoch"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [1]
+
+    monkeypatch.setattr(train_module, "_train_one_epoch", real_epoch)
+    with pytest.raises(RunError, match="--resume"):
+        train(config, str(tmp_path), progress=False)  # never silently overwritten
+    result = train(config, str(tmp_path), resume=True, progress=False)
+    assert calls == [1, 2]  # epoch 1 was not trained again
+    assert result["epochs"] == 2 and result["env_steps"] == 2 * BUDGETS["smoke"].horizon
+    assert [json.loads(line)["epoch"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [1, 2]
+
+
+@pytest.mark.slow
+def test_two_environments_collect_in_parallel(tmp_path):
+    config = build_config("replan", "push", "pybullet", 0, "smoke", num_envs=2,
+                          overrides={"budget": {"episodes_per_epoch": 2, "epochs": 1, "random_epochs": 0}})
+    result = train(config, str(tmp_path), progress=False)
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["episodes"] == 2 and result["env_steps"] == 2 * config.budget.horizon
+    assert result["goals"] == config.budget.eval_goals
+
+
+def test_config_round_trips_through_its_yaml():
+    config = build_config("replan", "pusher_1", "sapien", 4, "quick", overrides={"planner": {"n_subgoals": 2}})
+    assert config_from_dict(yaml.safe_load(config_to_yaml(config))) == config
+    assert config.planner.n_subgoals == 2 and config.budget.name == "quick"
+
+
+def test_paper_budget_follows_the_paper():
+    assert build_config("replan", "pusher_1", "sapien", 0, "paper").epochs() == 1500
+    long = build_config("replan", "pick_place", "sapien", 0, "paper")
+    assert long.epochs() == 2000 and long.budget.horizon == 500 and long.budget.episodes_per_epoch == 5
+    assert long.budget.eval_goals == 30 and long.drm.image_size == 128 and long.drm.grid == 4
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"planner": {"n_subgoal": 2}}, "unknown config key 'planner.n_subgoal'"),
+    ({"td3": {"lr_actor": "fast"}}, "config key 'td3.lr_actor' takes a float"),
+    ({"curiosity_enabled": 1}, "takes true or false"),
+])
+def test_bad_overrides_name_the_key(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides=overrides)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--task", "nope", "--budget", "smoke"], "unknown task 'nope'"),
+    (["--task", "push", "--sim", "mujoco"], "unknown simulator 'mujoco'"),
+    (["--task", "push", "--method", "magic", "--budget", "smoke"], "unknown method 'magic'"),
+    (["--task", "push", "--config", "missing.yaml"], "config file 'missing.yaml' does not exist"),
+    (["--task", "push", "--resume"], "nothing to resume"),
+])
+def test_train_errors_are_one_line_and_exit_2(tmp_path, argv, message, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main([*argv, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_a_malformed_override_file_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("planner: [1, 2\n")
+    assert main(["--task", "push", "--config", str(bad), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is not valid YAML" in err and len(err.splitlines()) == 1
