@@ -27,7 +27,7 @@ from replan.config import RunConfig
 from replan.curiosity import EpisodicCuriosity
 from replan.drm import DRM, decomposition_health, images_to_tensor
 from replan.method import EnvSpec, Method
-from replan.planner import CEMPlanner
+from replan.planner import CEMPlanner, nearest
 from replan.rem import REM
 from replan.td3 import TD3
 
@@ -95,8 +95,7 @@ class REPlan(Method):
         pool = self.pool
         if len(pool) > PROJECTION_SAMPLE:
             pool = pool[self.rng.integers(0, len(pool), size=PROJECTION_SAMPLE)]
-        d = ((latents[:, None, :] - pool[None, :, :]) ** 2).sum(-1)
-        return pool[d.argmin(axis=1)]
+        return nearest(latents, pool)
 
     def _planner(self, i: int) -> CEMPlanner:
         while len(self._planners) <= i:

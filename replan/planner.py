@@ -28,6 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def nearest(latents: np.ndarray, pool: np.ndarray) -> np.ndarray:
+    """Each row of ``latents`` replaced by its nearest row of ``pool`` (Euclidean): the projection
+    onto the data manifold. argmin_b ||a - b||^2 = argmin_b (||b||^2 - 2 a.b): one float32 matrix
+    product; the broadcast difference would allocate P x M x D floats (0.1 GB at 768 x 4,096 x 10)."""
+    pool = np.asarray(pool, dtype=np.float32)
+    scores = (pool**2).sum(1)[None, :] - 2.0 * (np.asarray(latents, dtype=np.float32) @ pool.T)
+    return pool[scores.argmin(axis=1)]
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     n_subgoals: int = 3

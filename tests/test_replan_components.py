@@ -204,3 +204,12 @@ def test_drm_mixture_masks_partition_every_pixel_and_the_loss_is_finite():
     assert torch.isfinite(out.losses["loss"]), out.losses
     losses = drm.train_step(images, drm.optimizers())
     assert all(np.isfinite(v) for v in losses.values()), losses
+
+
+def test_projection_onto_seen_latents_picks_the_nearest():
+    from replan.planner import nearest
+
+    rng = np.random.default_rng(0)
+    pool, latents = rng.normal(size=(500, 6)), rng.normal(size=(40, 6))
+    brute = pool[((latents[:, None] - pool[None]) ** 2).sum(-1).argmin(1)]
+    np.testing.assert_allclose(nearest(latents, pool), brute, rtol=1e-6)
