@@ -169,7 +169,8 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         config = dataclasses.replace(config, drm=dataclasses.replace(
             config.drm, image_size=BUDGETS[budget].image_size,
             cell_px=config.drm.cell_px * BUDGETS[budget].image_size // config.drm.image_size,
-            glimpse_px=config.drm.glimpse_px * BUDGETS[budget].image_size // config.drm.image_size))
+            glimpse_px=config.drm.glimpse_px * BUDGETS[budget].image_size // config.drm.image_size,
+            robot_rgb_decode_px=config.drm.robot_rgb_decode_px * BUDGETS[budget].image_size // config.drm.image_size))
     if overrides:
         overrides = dict(overrides)
         if "budget" in overrides:  # a budget override edits the chosen budget's fields

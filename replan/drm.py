@@ -49,6 +49,12 @@ the puck (object IoU 0.46, z^where position error 0.07 m) and another, with the 
 background, turned no cell on (IoU 0, error 0.14 m); on pusher_1 no cell turned on (its 0.012 m
 position error is no better than ignoring the image: the puck starts in a ~2 cm strip). The
 object targets (IoU 0.6, 0.02 m) are not met; REPlan cannot learn to push from these latents yet.
+Suspected cause: the robot branch can paint the puck too (its appearance decoder works at 16 px).
+Decoding the robot's appearance at 4 px (``robot_rgb_decode_px``) made cells turn on (push:
+object IoU 0.35 at 900 steps, 0.31 at 1,200) but cost robot IoU (0.49) and the position error
+stayed 0.07-0.12 m (more than one cell on, and the top-ranked one is not always the puck); the
+default stays 16 px. Next to try: a soft (z^pres-weighted) position over cells instead of the
+top cell, and a presence prior that is not annealed below what one object per image implies.
 """
 
 from __future__ import annotations
@@ -89,6 +95,7 @@ class DRMConfig:
     alpha_warmup_steps: int = 400  # each glimpse opaque over its box: patches learn to draw what they see
     pres_warmup_steps: int = 400  # every cell present (z_pres = 1) so glimpses learn what to draw
     bg_decode_px: int = 4
+    robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)  # the background decoder's resolution (upsampled): its capacity
     lr_fg: float = 1e-3
     lr_bg: float = 1e-3
@@ -188,7 +195,7 @@ class DRM(nn.Module):
         self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size)) if c.bg_static else None
         self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
         self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
-        self.ro_rgb_decoder = _Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size, decode_size=c.image_size // 4)
+        self.ro_rgb_decoder = _Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size, decode_size=c.robot_rgb_decode_px)
         # object branch: image -> G x G feature map -> per-cell heads
         downsamples = int(math.log2(c.cell_px))
         self.obj_encoder = _conv_encoder(128, downsamples)
