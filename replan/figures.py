@@ -19,16 +19,21 @@ def save(fig, path) -> None:
 
 
 def learning_curve(rows: list[dict], path, title: str) -> None:
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    """Success rate and final object-goal distance against environment steps (training episodes
+    per epoch, and the fixed evaluation goals where evaluated)."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
     steps = [r["env_steps"] for r in rows]
-    ax.plot(steps, [r["train/success_rate"] for r in rows], label="training episodes", alpha=0.6)
     evaluated = [r for r in rows if "eval/success_rate" in r]
-    if evaluated:
-        ax.plot([r["env_steps"] for r in evaluated], [r["eval/success_rate"] for r in evaluated], "o-",
-                label="evaluation goals")
-    ax.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
-    ax.legend(loc="upper left", fontsize=8)
-    ax.grid(alpha=0.3)
+    for ax, key, label in ((axes[0], "success_rate", "success rate"), (axes[1], "final_distance", "final distance (m)")):
+        ax.plot(steps, [r[f"train/{key}"] for r in rows], label="training episodes", alpha=0.6)
+        if evaluated:
+            ax.plot([r["env_steps"] for r in evaluated], [r[f"eval/{key}"] for r in evaluated], "o-",
+                    label="evaluation goals")
+        ax.set(xlabel="environment steps", ylabel=label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
     save(fig, path)
 
 
