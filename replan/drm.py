@@ -53,8 +53,16 @@ Suspected cause: the robot branch can paint the puck too (its appearance decoder
 Decoding the robot's appearance at 4 px (``robot_rgb_decode_px``) made cells turn on (push:
 object IoU 0.35 at 900 steps, 0.31 at 1,200) but cost robot IoU (0.49) and the position error
 stayed 0.07-0.12 m (more than one cell on, and the top-ranked one is not always the puck); the
-default stays 16 px. Next to try: a soft (z^pres-weighted) position over cells instead of the
-top cell, and a presence prior that is not annealed below what one object per image implies.
+default stays 16 px; so does the z^pres prior (ending at 0.05 instead of 0.01: object IoU 0.43,
+position error 0.17 m at 1,200 steps).
+
+With the quick budget's 3,000 steps (``benchmarks/results/replan_quick_push_pybullet_s0``,
+``replan-bench diagnose``): robot IoU 0.70, object IoU 0.39, and the decomposition figure shows
+the puck found in every held-out image, plus extra cells on the robot's dark links. The
+position probe still fails (0.18 m, the same as ignoring the image) because ``state_latent``
+takes the top-z^pres cell, which is as often a robot link as the puck. Next: choose the object
+cells by appearance (z^what) or by their overlap with the robot mask, not by z^pres alone (a
+z^pres-weighted mean of the centres did no better: 0.10-0.12 m against a 0.148 m spread).
 """
 
 from __future__ import annotations
