@@ -18,6 +18,7 @@ replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's g
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,47 +32,54 @@ class EnvSpec:
     n_objects: int  # objects that have a goal (0 for reach)
 
 
-class Method:
+class Method(ABC):
     name = "method"
     latent_dim: int
 
+    @abstractmethod
     def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:
         """``steps`` more self-supervised training steps on the exploration images."""
-        raise NotImplementedError
 
+    @abstractmethod
     def finish_representation(self, images: np.ndarray) -> dict[str, float]:
         """Freeze the representation; return its health metrics."""
-        raise NotImplementedError
 
+    @abstractmethod
     def encode(self, images: np.ndarray) -> np.ndarray:
         """uint8 (B, H, W, 3) -> float32 (B, latent_dim)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def start_episodes(self, z: np.ndarray, z_goal: np.ndarray, explore: bool) -> None:
-        raise NotImplementedError
+        """New episodes begin in every environment: first latents and goal latents, (N, D) each."""
 
+    @abstractmethod
     def act(self, z: np.ndarray, t: int, explore: bool, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(actions (N, A), policy goals (N, D)) for step t of the current episodes."""
-        raise NotImplementedError
 
     def bonus(self, z_next: np.ndarray) -> np.ndarray:
+        """The intrinsic reward of each environment's new latent, stored with the transition."""
         return np.zeros(len(z_next), dtype=np.float32)
 
+    @abstractmethod
     def latent_reward(self, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The extrinsic reward of reaching ``achieved`` when pursuing ``goal`` (batched latents)."""
 
     def goal_sampler(self, rng: np.random.Generator):
+        """HER's generated goals: ``n -> (n, D)`` latents, or None for future goals only."""
         return None
 
+    @abstractmethod
     def train_epoch(self, buffer, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
-        raise NotImplementedError
+        """Learn from the replay buffer and this epoch's latent trajectories (E, T+1, D)."""
 
     def figures(self, folder, images: np.ndarray) -> list[str]:
         """Write method-specific figures into ``folder``; return their file names."""
         return []
 
+    @abstractmethod
     def state_dict(self) -> dict:
-        raise NotImplementedError
+        """Everything a resumed run needs (networks, optimisers, pools, generators)."""
 
+    @abstractmethod
     def load_state_dict(self, state: dict) -> None:
-        raise NotImplementedError
+        """Restore what ``state_dict`` saved."""
