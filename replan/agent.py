@@ -142,9 +142,7 @@ class REPlan(Method):
     def train_epoch(self, buffer, trajectories, rng):
         self.pool = np.concatenate([self.pool, trajectories.reshape(-1, self.latent_dim)])[-POOL_CAPACITY:]
         budget = self.config.budget
-        recent = buffer.obs[: len(buffer)]
-        order = (np.arange(len(buffer)) - buffer.next_index) % max(len(buffer), 1)  # oldest first
-        recent = recent[np.argsort(order)][-REM_EPISODES:]
+        recent = buffer.latest_observations(REM_EPISODES)
         metrics = {}
         for _ in range(budget.rem_steps_per_epoch):
             metrics.update(self.rem.train_step(recent, rng))

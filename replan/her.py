@@ -59,6 +59,12 @@ class HERReplayBuffer:
         self.next_index = (i + 1) % self.config.capacity_episodes
         self.size = min(self.size + 1, self.config.capacity_episodes)
 
+    def latest_observations(self, n: int) -> np.ndarray:
+        """The observation sequences (n, T+1, .) of the ``n`` most recently added episodes."""
+        n = min(n, self.size)
+        newest_first = (self.next_index - 1 - np.arange(n)) % self.config.capacity_episodes
+        return self.obs[newest_first[::-1]]
+
     def sample(
         self,
         batch_size: int,

@@ -156,9 +156,7 @@ def evaluate(envs, method: Method, config: RunConfig, horizon: int, rng: np.rand
 def make_method(config: RunConfig, spec: EnvSpec) -> Method:
     from replan.agent import REPlan
 
-    methods = {"replan": REPlan}
-    if config.method not in methods:
-        raise RunError(f"unknown method {config.method!r}; choose one of {', '.join(methods)}")
+    methods = {"replan": REPlan}  # build_config has checked config.method against config.METHODS
     return methods[config.method](config, spec, config.seed)
 
 

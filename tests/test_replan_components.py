@@ -213,3 +213,13 @@ def test_projection_onto_seen_latents_picks_the_nearest():
     pool, latents = rng.normal(size=(500, 6)), rng.normal(size=(40, 6))
     brute = pool[((latents[:, None] - pool[None]) ** 2).sum(-1).argmin(1)]
     np.testing.assert_allclose(nearest(latents, pool), brute, rtol=1e-6)
+
+
+def test_latest_observations_follow_the_ring_order():
+    from replan.her import HERConfig, HERReplayBuffer
+
+    buffer = HERReplayBuffer(horizon=2, obs_dim=1, goal_dim=1, action_dim=1, config=HERConfig(capacity_episodes=3))
+    for episode in range(5):  # episodes 2, 3, 4 remain; slot order is 3, 4, 2
+        buffer.add_episode(np.full((3, 1), episode), np.zeros((3, 1)), np.zeros((2, 1)), np.zeros((2, 1)))
+    assert buffer.latest_observations(2)[:, 0, 0].tolist() == [3, 4]
+    assert buffer.latest_observations(10)[:, 0, 0].tolist() == [2, 3, 4]
