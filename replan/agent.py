@@ -11,6 +11,13 @@
   bonus is stored with the transition.
 - Policy (Eq. 12): TD3 + HER on latents, reward -||z_{t+1} - z_g||_1 + b; HER relabels with future
   achieved latents and with generated goals drawn from the latents of seen states.
+- Latent scaling (``RunConfig.latent_scaling``, a choice the paper does not discuss): with
+  ``"parts"`` (default) the state latent is multiplied, once DRM is frozen, by one constant per
+  part, z^{ro,m} and each object's z^{obj,where}, so that each part's mean L1 distance between
+  random exploration states is 1. Measured on the quick budget with the raw latent (``"none"``),
+  the robot part of the L1 reward was 5-7x the object part: the policy is paid mostly for keeping
+  the arm at the goal image's pose and barely for moving the puck. One scalar per part keeps
+  distances within a part in the same order (Fig. 5's rank correlations do not change).
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
 
 Choices where the paper is silent: the seen-state pool (manifold and generated goals) keeps the
@@ -64,6 +71,7 @@ class REPlan(PursuesSubgoals, Method):
         self._memories: list[EpisodicCuriosity] = []
         self._goal = self._current = None
         self.frozen = False
+        self.latent_scale = np.ones(self.latent_dim, dtype=np.float32)  # set when DRM is frozen
 
     # -- hooks the ablations (replan/ablations.py) override ------------------------------------------
     def _init_representation(self) -> None:
@@ -118,6 +126,12 @@ class REPlan(PursuesSubgoals, Method):
         sample = images[self.rng.choice(len(images), size=min(len(images), APPEARANCE_SAMPLE), replace=False)]
         metrics = self.drm.fit_object_appearance(images_to_tensor(sample))
         self.pool = self.encode(images)
+        if self.config.latent_scaling == "parts":
+            self.latent_scale = part_scales(self.pool, self._latent_parts(), self.rng)
+            self.pool = self.pool * self.latent_scale
+            metrics.update({f"latent_scale_{name}": float(self.latent_scale[part][0])
+                            for name, part in zip(["robot", *[f"object{i}" for i in range(self.spec.n_objects)]],
+                                                  self._latent_parts())})
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
         if self.spec.n_objects and metrics["object_prototypes"] == 0:  # the known failure, said out loud
             warnings.warn(f"DRM found no object: {metrics['cells_on']:.1f} cells on per image, no appearance "
@@ -130,12 +144,22 @@ class REPlan(PursuesSubgoals, Method):
         self.frozen = True
         freeze(self.drm)
 
+    def _latent_parts(self) -> list[slice]:
+        """z^{ro,m}, then each object's z^{obj,where} (x, y)."""
+        robot = self.config.drm.z_ro_mask
+        return [slice(0, robot), *[slice(robot + 2 * i, robot + 2 * i + 2) for i in range(self.spec.n_objects)]]
+
     @torch.no_grad()
     def encode(self, images: np.ndarray) -> np.ndarray:
+        """DRM's state latent of uint8 images, times ``latent_scale``."""
         chunks = []
         for i in range(0, len(images), ENCODE_BATCH):
             chunks.append(self.drm.state_latent(images_to_tensor(images[i: i + ENCODE_BATCH]), self.spec.n_objects).numpy())
-        return np.concatenate(chunks).astype(np.float32)
+        return (np.concatenate(chunks) * self.latent_scale).astype(np.float32)
+
+    def drm_latent(self, latent: np.ndarray) -> np.ndarray:
+        """A latent of ``encode`` (or a planned subgoal) back in DRM's own units, for decoding."""
+        return np.asarray(latent, dtype=np.float32) / self.latent_scale
 
     # -- acting -----------------------------------------------------------------------------------
     def _project(self, latents: np.ndarray) -> np.ndarray:
@@ -197,7 +221,7 @@ class REPlan(PursuesSubgoals, Method):
     def state_dict(self) -> dict:
         return {
             **self._representation_state(), **self._metric_state(),
-            "td3": self.td3.state_dict(), "pool": self.pool,
+            "td3": self.td3.state_dict(), "pool": self.pool, "latent_scale": self.latent_scale,
             "rng": self.rng.bit_generator.state, "frozen": self.frozen,
         }
 
@@ -206,6 +230,20 @@ class REPlan(PursuesSubgoals, Method):
         self._load_metric_state(state)
         self.td3.load_state_dict(state["td3"])
         self.pool = state["pool"]
+        self.latent_scale = state.get("latent_scale", np.ones(self.latent_dim, dtype=np.float32))
         self.rng.bit_generator.state = state["rng"]
         if state["frozen"]:
             self._freeze()
+
+
+def part_scales(latents: np.ndarray, parts: list[slice], rng: np.random.Generator, pairs: int = 4096) -> np.ndarray:
+    """One multiplier per part of the latent so that each part's mean L1 distance between random
+    pairs of ``latents`` is 1 (a part that does not vary keeps multiplier 1: nothing to weigh)."""
+    i, j = rng.integers(0, len(latents), size=(2, pairs))
+    gap = np.abs(latents[i] - latents[j])
+    scale = np.ones(latents.shape[1], dtype=np.float32)
+    for part in parts:
+        mean_distance = float(gap[:, part].sum(1).mean())
+        if mean_distance > 1e-6:
+            scale[part] = 1.0 / mean_distance
+    return scale

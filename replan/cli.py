@@ -6,8 +6,11 @@
     replan-bench rollout --task pusher_1 --sim sapien --policy scripted --episodes 10 --video out.mp4
     replan-bench --sim sapien --task pick_place          train + evaluate REPlan (= replan-bench train ...)
     replan-bench diagnose runs/replan-push-pybullet-quick-s0   DRM/REM/planner measured on held-out episodes
+    replan-bench transfer --task pusher_1 --train-sim pybullet --eval-sim sapien   robustness matrix
     replan-bench report runs/* --csv results.csv            a table of finished runs
     replan-bench compare --task pusher_1 --methods all --seeds 0 1 2   methods x seeds, table + curves
+    replan-bench sweep --methods replan rig --tasks push pusher_1 --sims pybullet sapien --seeds 0 1 2
+                                                         the grid, in parallel or on Ray; compare's tables
 
 User errors (a malformed task file, an unknown task or simulator, a bad option) print one line
 saying what is wrong and how to fix it, and exit with status 2; no traceback. Output files are
@@ -298,6 +301,77 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
+def cmd_sweep(args) -> int:
+    import math
+
+    from tqdm import tqdm
+
+    from replan import sweep
+    from replan.config import METHODS, build_config, load_overrides
+    from sims.tasks import load_task
+
+    _check_sims(args.sims)
+    for task in args.tasks:
+        load_task(task)
+    methods = [m for m in METHODS if "oracle" not in m] if args.methods == ["all"] else args.methods
+    methods, tasks, sims, seeds = (list(dict.fromkeys(names)) for names in (methods, args.tasks, args.sims, args.seeds))
+    stems = [Path(task).stem for task in tasks]
+    if len(set(stems)) < len(stems):
+        raise UserError(f"two --tasks share a file name ({', '.join(tasks)}); each (task, sim) gets a folder "
+                        "named after it: rename one")
+    overrides = load_overrides(args.config) if args.config else None
+    for method in methods:  # every name and option checked before the first run starts
+        for task in tasks:
+            for sim in sims:
+                build_config(method, task, sim, seeds[0], args.budget, args.num_envs, overrides)
+    if args.executor == "local" and (args.address or args.gpus_per_run):
+        raise UserError("--address and --gpus-per-run are for --executor ray")
+    cpus_per_run = args.cpus_per_run or args.num_envs  # each of a run's environments is a process
+    out = Path(args.out or f"runs/sweep-{args.budget}").resolve()
+    if args.executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise UserError("--executor ray needs Ray: install the ray extra: pip install -e '.[ray]'") from None
+        try:
+            executor = sweep.RayExecutor(args.address, cpus_per_run, args.gpus_per_run or 0, args.workers)
+        except ConnectionError as exc:
+            raise UserError(f"cannot reach Ray at --address {args.address}: {exc}".splitlines()[0]) from None
+    else:
+        executor = sweep.LocalExecutor(args.workers or max(1, (os.cpu_count() or 1) // math.ceil(cpus_per_run)))
+    runs = sweep.grid(methods, tasks, sims, seeds)
+    print(f"[sweep] {len(runs)} runs ({len(methods)} methods x {len(tasks)} tasks x {len(sims)} simulators x "
+          f"{len(seeds)} seeds, {args.budget} budget) into {out}, up to {executor.capacity} at a time "
+          f"({args.executor})", file=sys.stderr)
+    options = sweep.Options(str(out), args.budget, args.num_envs, overrides, os.getcwd())
+    try:
+        failed = sweep.run_grid(runs, options, executor, progress=not args.no_progress,
+                                log=lambda line: tqdm.write(line, file=sys.stderr))
+    finally:
+        executor.close()
+    table, missing = sweep.write_tables(out, methods, tasks, sims, seeds, args.budget)
+    print(table)
+    written = [out / sweep.SWEEP_MD] + ([out / sweep.SWEEP_CSV] if (out / sweep.SWEEP_CSV).is_file() else [])
+    print(f"wrote {' and '.join(map(str, written))}, and comparison.md/.csv, learning_curves.png in each "
+          "<task>-<sim> folder with a finished method")
+    if failed:
+        print(f"replan-bench sweep: {len(failed)} of {len(runs)} runs failed after a retry "
+              f"({', '.join(a.run.name for a in failed)}); left out of the tables: {', '.join(missing)}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_report(args) -> int:
     from replan.report import ReportError, csv_text, markdown
 
@@ -314,6 +388,87 @@ def cmd_report(args) -> int:
     if args.update_readme:
         _replace_section(Path(args.update_readme), args.section, body)
         print(f"updated the {args.section} table in {args.update_readme}")
+    return 0
+
+
+def cmd_transfer(args) -> int:
+    import datetime
+
+    from replan import transfer
+    from replan.config import build_config, load_overrides
+    from sims.tasks import load_task
+
+    if args.pairs < 2:
+        raise UserError(f"--pairs must be at least 2 (a linear map needs several paired states), got {args.pairs}")
+    if args.episodes is not None and args.episodes < 2:
+        raise UserError(f"--episodes must be at least 2 (the position probe fits on even episodes and measures "
+                        f"on odd ones), got {args.episodes}")
+    if args.runs:
+        given = [flag for flag, value in (("--task", args.task), ("--methods", args.methods),
+                                          ("--train-sim", args.train_sim), ("--eval-sim", args.eval_sim),
+                                          ("--both-directions", args.both_directions), ("--config", args.config))
+                 if value]
+        if given:
+            raise UserError(f"--runs takes the task, method and simulator from each run's config.yaml; "
+                            f"leave out {', '.join(given)}")
+        runs = [transfer.load_trained_run(folder) for folder in dict.fromkeys(args.runs)]
+        directions = [(run, transfer.other_sim(run.config.sim)) for run in runs]
+        command = f"replan-bench transfer --runs {' '.join(args.runs)}"
+    else:
+        if not args.task:
+            raise UserError("say what to measure: --task TASK [--train-sim SIM] (trains the run if needed), "
+                            "or --runs FOLDER ...")
+        train_sim = args.train_sim or "pybullet"
+        _check_sims([train_sim, *([args.eval_sim] if args.eval_sim else [])])
+        eval_sim = args.eval_sim or transfer.other_sim(train_sim)
+        if eval_sim == train_sim:
+            raise UserError(f"--train-sim and --eval-sim are both {train_sim}; transfer measures a run in the "
+                            "other simulator")
+        for task in args.task:
+            load_task(task)
+        methods = list(dict.fromkeys(args.methods or ["replan"]))
+        overrides = load_overrides(args.config) if args.config else None
+        sim_pairs = [(train_sim, eval_sim), *([(eval_sim, train_sim)] if args.both_directions else [])]
+        planned = [(build_config(method, task, sim, args.seed, args.budget, args.num_envs, overrides), other)
+                   for task in args.task for method in methods for sim, other in sim_pairs]  # all checked first
+        directions = []
+        for config, other in planned:
+            folder = transfer.default_run_folder(config)
+            print(f"[transfer] {config.method} on {Path(config.task).stem} ({config.sim}): "
+                  f"{'finished run' if (folder / 'eval.json').is_file() else 'training'} in {folder}", file=sys.stderr)
+            transfer.ensure_trained(config, folder, progress=not args.no_progress)
+            directions.append((transfer.load_trained_run(folder), other))
+        command = (f"replan-bench transfer --task {' '.join(args.task)} --train-sim {train_sim} --eval-sim {eval_sim}"
+                   f"{' --both-directions' if args.both_directions else ''} --methods {' '.join(methods)} "
+                   f"--budget {args.budget} --seed {args.seed}")
+    keys = [(Path(run.config.task).stem, run.config.method, run.config.sim) for run, _ in directions]
+    if len(set(keys)) < len(keys):
+        raise UserError("two runs share a task, method and training simulator; the matrix has one column each")
+    if args.pairs != transfer.PAIRS:
+        command += f" --pairs {args.pairs}"
+    if args.episodes is not None:
+        command += f" --episodes {args.episodes}"
+    first = directions[0][0].config
+    tasks = "-".join(dict.fromkeys(stem for stem, _, _ in keys))
+    out = Path(args.out or f"runs/transfer-{tasks}-{first.budget.name}-s{first.seed}")
+    measurements = []
+    for run, other in directions:
+        print(f"[transfer] measuring {run.folder} in {other}", file=sys.stderr)
+        measurements.append(transfer.measure_transfer(run, other, pairs=args.pairs, episodes=args.episodes,
+                                                      figures=out, progress=not args.no_progress))
+    m = measurements[0]
+    header = (f"Generated {datetime.date.today().isoformat()} by `{command}`: each run measured in its own "
+              f"simulator (in-sim) and in the other; representation rows on {m['labelled_frames']} frames of "
+              f"{m['labelled_episodes']} held-out exploration episodes, policy rows on the run's {m['goals']} "
+              f"evaluation goals, the alignment map fitted on K = {args.pairs} paired states. n/a: the metric "
+              "does not apply to the method (or to the in-sim column).")
+    body = transfer.write_transfer(out, measurements, header)
+    print(body)
+    print(f"wrote {out / transfer.TRANSFER_MD}, {transfer.TRANSFER_CSV}, {transfer.TRANSFER_JSON}, "
+          f"{transfer.MATRIX_FIGURE} and the side-by-side images (pairs-*.png) in {out}")
+    if args.update_readme:
+        _replace_section(Path(args.update_readme), args.section, body)
+        print(f"updated the {args.section} section of {args.update_readme}")
     return 0
 
 
@@ -395,6 +550,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_compare)
 
+    p = sub.add_parser("sweep", help="methods x tasks x simulators x seeds, in parallel or on Ray; compare's tables")
+    p.add_argument("--methods", nargs="+", default=["all"], help="method names, or all (default)")
+    p.add_argument("--tasks", nargs="+", required=True, help="task names or YAML paths")
+    p.add_argument("--sims", nargs="+", default=["pybullet", "sapien"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--num-envs", type=_positive_int, default=1)
+    p.add_argument("--config", default=None, help="YAML overrides applied to every run")
+    p.add_argument("--out", default=None, help="folder of the grid (default runs/sweep-<budget>)")
+    p.add_argument("--executor", default="local", choices=["local", "ray"],
+                   help="local: processes on this machine (default); ray: one Ray task per run")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to join (auto, host:port, ray://host:port); default: start Ray here")
+    p.add_argument("--workers", type=_positive_int, default=None,
+                   help="runs at once (default: CPUs / --cpus-per-run, of this machine or the Ray cluster)")
+    p.add_argument("--cpus-per-run", type=_positive_number, default=None,
+                   help="CPUs one run needs (default: --num-envs)")
+    p.add_argument("--gpus-per-run", type=_positive_number, default=None, help="GPUs one run asks Ray for")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_sweep)
+
     p = sub.add_parser("report", help="a Markdown (and CSV) table of finished run folders")
     p.add_argument("runs", nargs="+", help="run folders")
     p.add_argument("--csv", default=None, help="also write the table as CSV here")
@@ -409,6 +585,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=None, help="held-out episodes (default: the budget's)")
     p.add_argument("--grid", type=_positive_int, default=None, help="n x n sweep grid (default: the budget's)")
     p.set_defaults(func=cmd_diagnose)
+
+    p = sub.add_parser("transfer", help="cross-simulator robustness: a run trained in one simulator measured "
+                                          "in the other (rendering shift, physics shift, both, aligned)")
+    p.add_argument("--task", nargs="+", default=None, help="task name(s) or YAML path(s)")
+    p.add_argument("--train-sim", default=None, help="the simulator the run trains in (default pybullet)")
+    p.add_argument("--eval-sim", default=None, help="the simulator it is measured in (default: the other one)")
+    p.add_argument("--both-directions", action="store_true",
+                   help="also the run trained in --eval-sim, measured in --train-sim")
+    p.add_argument("--methods", nargs="+", default=None, help="methods in one table (default replan)")
+    p.add_argument("--runs", nargs="+", default=None, metavar="FOLDER",
+                   help="measure these run folders instead, each in the simulator it was not trained in")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"],
+                   help="budget of the runs (trained in runs/<method>-<task>-<sim>-<budget>-s<seed> if missing)")
+    p.add_argument("--num-envs", type=_positive_int, default=1, help="environments of a run it trains")
+    p.add_argument("--config", default=None, help="YAML overrides of the runs it trains")
+    p.add_argument("--pairs", type=_positive_int, default=50, help="K paired states for the alignment map")
+    p.add_argument("--episodes", type=_positive_int, default=None,
+                   help="held-out exploration episodes for the representation rows (default: the budget's)")
+    p.add_argument("--out", default=None, help="output folder (default runs/transfer-<tasks>-<budget>-s<seed>)")
+    p.add_argument("--update-readme", default=None, metavar="README.md",
+                   help="replace the matrix between <!-- SECTION:begin/end --> markers")
+    p.add_argument("--section", default="transfer", help="marker name for --update-readme (default: transfer)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_transfer)
     return parser
 
 

@@ -89,6 +89,7 @@ METHODS = ("replan", "rig", "dr-grl", "leap", "ris", "replan-no-cm", "replan-no-
 VAE_LATENT_DIMS = {"leap": 16}  # a method's own default vae.latent_dim (LEAP, REFERENCES.md); others: VAEConfig's 4
 WITHOUT_CURIOSITY = ("replan-no-cm", "replan-no-rem-cm")  # curiosity_enabled is false and cannot be set true
 WITHOUT_ROBOT_BRANCH = ("dr-grl",)  # drm.robot_branch is false and cannot be set true (baselines/drgrl.py)
+LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
 
 
 # baselines/leap.py, baselines/ris.py and baselines/drgrl.py hold the LEAP, RIS and DR-GRL methods,
@@ -122,6 +123,10 @@ class RunConfig:
     budget: Budget = BUDGETS["smoke"]
     random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
     curiosity_enabled: bool = True
+    # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
+    # robot part and each object's part so each has mean L1 distance 1 between random exploration
+    # states; "none" is the paper's raw latent, whose robot part outweighs the object's ~7x
+    latent_scaling: str = "parts"
     drm: DRMConfig = field(default_factory=DRMConfig)
     rem: REMConfig = field(default_factory=REMConfig)
     curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
@@ -224,6 +229,8 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         if "budget" in overrides:  # a budget override edits the chosen budget's fields
             overrides["budget"] = {"name": f"{budget}+overrides", **overrides["budget"]}
         config = _replace(config, overrides, "")
+    if config.latent_scaling not in LATENT_SCALINGS:
+        raise ConfigError(f"latent_scaling must be one of {', '.join(LATENT_SCALINGS)}, got {config.latent_scaling!r}")
     if method in WITHOUT_CURIOSITY and config.curiosity_enabled:
         raise ConfigError(f"{method} is REPlan without the curiosity module: curiosity_enabled cannot be true "
                           "(use --method replan for REPlan with curiosity)")
@@ -241,5 +248,6 @@ def config_from_dict(data: dict) -> RunConfig:
     """Inverse of ``to_dict`` (for ``--resume``)."""
     base = RunConfig(budget=BUDGETS["smoke"])
     data = dict(data)
+    data.setdefault("latent_scaling", "none")  # a run folder from before the option trained on the raw latent
     budget = Budget(**data.pop("budget"))
     return dataclasses.replace(_replace(base, data, ""), budget=budget)

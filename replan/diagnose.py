@@ -238,28 +238,16 @@ def diagnose_run(run: str, episodes: int | None = None, grid: int | None = None)
     and the figures; ``episodes`` / ``grid`` override the budget's diagnose sizes."""
     import dataclasses
 
-    import yaml
+    from replan.run_folder import RunFolder
+    from replan.train import RunError, load_trained, write_diagnostics
 
-    from replan.config import config_from_dict
-    from replan.run_folder import CHECKPOINT, CONFIG, RunFolder
-    from replan.train import RunError, env_spec, make_method, task_scene, write_diagnostics
-
-    folder = RunFolder(run)
-    if not (folder.path / CONFIG).is_file() or not folder.has_checkpoint():
-        raise RunError(f"{run} is not a run folder with a checkpoint ({CONFIG} and {CHECKPOINT}); "
-                       "train one with `replan-bench --task ... --out FOLDER` first")
-    config = config_from_dict(yaml.safe_load((folder.path / CONFIG).read_text()))
     if episodes is not None and episodes < 2:
         raise RunError(f"--episodes must be at least 2 (the position probe fits on even episodes and "
                        f"measures on odd ones), got {episodes}")
+    config, scene, method = load_trained(run)
     budget = dataclasses.replace(config.budget, diagnose_episodes=episodes or config.budget.diagnose_episodes,
                                  diagnose_grid=grid or config.budget.diagnose_grid)
     config = dataclasses.replace(config, budget=budget)
-    scene = task_scene(config)
-    method = make_method(config, env_spec(scene, config))
-    checkpoint = folder.load_checkpoint()
-    method.load_state_dict(checkpoint["method"])
-    if checkpoint["state"]["stage"] == "representation":
-        raise RunError(f"{run} stopped while training its representation; finish it with --resume first")
+    folder = RunFolder(run)
     images = np.load(folder.path / "exploration.npz")["images"]
     return write_diagnostics(method, config, scene, folder, images)

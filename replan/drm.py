@@ -99,6 +99,10 @@ class DRMConfig:
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
+    # False: the static image stays at the median it starts from, so it cannot learn a faint average
+    # of a moving puck (push in SAPIEN, quick budget: a red smear in the learned background and no
+    # cell on); an option to try, not yet measured on a full run, so the default keeps it learned
+    bg_static_trainable: bool = True
     what_clusters: int = 4  # k-means clusters of z^what that tell object cells from robot-link cells
     object_max_near_robot: float = 0.25  # an object cluster's cells lie mostly away from the robot mask
     lr_fg: float = 1e-3
@@ -200,7 +204,8 @@ class DRM(nn.Module):
         # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
         # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
         self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
-        self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size)) if c.bg_static else None
+        self.bg_static = (nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size), requires_grad=c.bg_static_trainable)
+                          if c.bg_static else None)
         if c.robot_branch:  # kept here, between the other branches: the default draws the same initial weights
             self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
             self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
@@ -235,10 +240,10 @@ class DRM(nn.Module):
     # -- parameter groups: SPACE trains the foreground slower than the background ----------------
     def optimizers(self):
         bg = list(self.bg_encoder.parameters()) + list(self.bg_decoder.parameters())
-        if self.bg_static is not None:
+        if self.bg_static is not None and self.bg_static.requires_grad:
             bg.append(self.bg_static)
         bg_ids = {id(p) for p in bg}
-        fg = [p for p in self.parameters() if id(p) not in bg_ids]
+        fg = [p for p in self.parameters() if id(p) not in bg_ids and p is not self.bg_static]
         return torch.optim.Adam(fg, lr=self.config.lr_fg), torch.optim.Adam(bg, lr=self.config.lr_bg)
 
     # -- spatial transformer ------------------------------------------------------------------------

@@ -121,7 +121,7 @@ def subgoal_sequence(method, episode, seen_images: np.ndarray, seen_latents: np.
     rows = ["camera", "subgoal: nearest seen", "subgoal: decoded"]
     for j, (title, frame, latent) in enumerate(columns):
         nearest = int(np.argmin(((seen_latents - latent) ** 2).sum(1)))
-        mask, centres = method.drm.decode_state_latent(latent, method.spec.n_objects)
+        mask, centres = method.drm.decode_state_latent(method.drm_latent(latent), method.spec.n_objects)
         axes[0, j].imshow(frame)
         axes[1, j].imshow(seen_images[nearest])
         axes[2, j].imshow(mask, cmap="gray", vmin=0, vmax=1)

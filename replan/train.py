@@ -267,6 +267,25 @@ def train(config: RunConfig, out: str, resume: bool = False, progress: bool = Tr
     return result
 
 
+def load_trained(folder: str) -> tuple[RunConfig, object, Method]:
+    """A run folder's config, task scene and trained method, for re-measuring it
+    (``replan-bench diagnose`` and ``transfer``)."""
+    run = RunFolder(folder)
+    if not (run.path / CONFIG).is_file() or not run.has_checkpoint():
+        raise RunError(f"{folder} is not a run folder with a checkpoint ({CONFIG} and checkpoint.pt); "
+                       "train one with `replan-bench train --task ... --out FOLDER` first")
+    import yaml
+
+    config = config_from_dict(yaml.safe_load((run.path / CONFIG).read_text()))
+    scene = task_scene(config)
+    method = make_method(config, env_spec(scene, config))
+    checkpoint = run.load_checkpoint()
+    if checkpoint["state"]["stage"] == "representation":
+        raise RunError(f"{folder} stopped while training its representation; finish it with --resume first")
+    method.load_state_dict(checkpoint["method"])
+    return config, scene, method
+
+
 def write_diagnostics(method: Method, config: RunConfig, scene, folder: RunFolder, images: np.ndarray) -> dict:
     """The method's own measurements and figures after training, on one fresh environment, into
     diagnose.json (``replan-bench diagnose RUN`` reruns them)."""

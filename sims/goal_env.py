@@ -5,8 +5,14 @@
   (end-effector position, finger opening, each object's position and wxyz quaternion).
 - Actions in [-1, 1]: ``ee_delta_xy`` moves the end-effector target by ``action * max_step`` in
   the plane at ``ee_height``; ``ee_delta_xyz_gripper`` adds height and a gripper command
-  (> 0 opens). The target is clipped to ``robot.workspace`` and turned into joint targets by the
-  simulator-agnostic IK (``sims/kinematics.py``), so both backends get identical commands.
+  (> 0 opens). The target is clipped to ``robot.workspace``, kept within
+  ``MAX_TARGET_LEAD_STEPS * max_step`` of the measured end effector in the plane, and turned into joint
+  targets by the simulator-agnostic IK (``sims/kinematics.py``), so both backends get identical
+  commands. The lead limit is an anti-windup: an arm held by a wall used to let its target run on
+  (35 cm ahead after a few steps of pushing), and when it slipped free the stiff joint drives
+  threw it across the table and launched the puck off it (SAPIEN, ``pusher_1``). In free motion
+  the end effector lags its target by under one step (measured: 1.7 cm at most), so the limit
+  never acts there.
 - ``compute_reward`` is sparse (0 on success, -1 otherwise), vectorised over leading axes.
   Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
   goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.
@@ -38,6 +44,7 @@ IK_ITERATIONS_RESET = 200
 # One damped-least-squares step a control step: warm-started from the previous command, which is
 # at most max_step away, and any residual is corrected on the next step (tracking, not solving).
 IK_ITERATIONS_STEP = 1
+MAX_TARGET_LEAD_STEPS = 2  # how far (in max_steps) the target may run ahead of the end effector
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
@@ -197,6 +204,7 @@ class ReplanGoalEnv(gym.Env):
         else:
             self._ee_target[2] = robot.ee_height
         self._ee_target = np.clip(self._ee_target + delta, self._ws_low, self._ws_high)
+        self._limit_target_lead()
         self._q_command = self._arm_ik(self._ee_target, self._q_command, IK_ITERATIONS_STEP)
         self.physics.set_joint_targets(np.concatenate([self._q_command, [self._finger(), self._finger()]]))
         self.physics.step(self.scene.physics.substeps)
@@ -206,6 +214,17 @@ class ReplanGoalEnv(gym.Env):
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         truncated = self._elapsed >= self.scene.horizon
         return obs, reward, False, truncated, info
+
+    def _limit_target_lead(self) -> None:
+        """Anti-windup: the target stays within MAX_TARGET_LEAD_STEPS steps of the end effector in
+        the plane, where walls block the arm (see the module docstring). Height is left alone: the
+        workspace bounds it, and a grasp presses the fingers down on purpose."""
+        ee = self.physics.ee_position()
+        lead = self._ee_target[:2] - ee[:2]
+        limit = MAX_TARGET_LEAD_STEPS * self.scene.robot.max_step
+        norm = float(np.linalg.norm(lead))
+        if norm > limit:
+            self._ee_target[:2] = ee[:2] + lead * (limit / norm)
 
     def _validated(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)

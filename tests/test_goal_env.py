@@ -441,3 +441,24 @@ def test_state_with_places_the_end_effector_and_objects(make_env, sim):
     assert abs(xs.mean() - u) < 1.5 and abs(ys.mean() - v) < 1.5, "the rendered puck is where it was put"
     with pytest.raises(KeyError, match="no object 'cube'"):
         env.state_with(objects={"cube": target_puck})
+
+
+@pytest.mark.parametrize("sim", SIMULATORS)
+def test_a_blocked_arm_does_not_wind_up_its_target(make_env, sim):
+    """Pushed into pusher_1's U wall, the end-effector target stays within two steps of the end
+    effector (no windup), so the arm backs off as soon as the action reverses. A wound-up target
+    once threw the arm across the table when it slipped free and launched the puck (SAPIEN)."""
+    from sims.goal_env import MAX_TARGET_LEAD_STEPS
+
+    env = make_env("pusher_1", sim, "state")
+    env.reset(seed=0)
+    limit = MAX_TARGET_LEAD_STEPS * env.unwrapped.scene.robot.max_step
+    for _ in range(30):  # +x from the start runs into the U's left wall at x = -0.17
+        env.step(np.array([1.0, 0.0], dtype=np.float32))
+        lead = env.unwrapped.ee_target[:2] - env.unwrapped.ee_position()[:2]
+        assert np.linalg.norm(lead) <= limit + 0.005  # limited before the physics step; the arm then settles
+    pressed = env.unwrapped.ee_position()
+    assert pressed[0] < -0.15, "the wall should have stopped the end effector"
+    for _ in range(3):
+        env.step(np.array([-1.0, 0.0], dtype=np.float32))
+    assert env.unwrapped.ee_position()[0] < pressed[0] - 0.01

@@ -307,3 +307,61 @@ def test_reward_composition_splits_the_l1_distance_into_robot_and_object_parts()
     # half the random pairs are (0, 1) or (1, 0), the others identical
     assert parts["reward_l1_robot_part"] == pytest.approx(4 * parts["reward_l1_object_part"])
     assert 0.8 < parts["reward_l1_robot_part"] < 1.2
+
+
+def test_part_scales_give_each_latent_part_unit_mean_l1_distance():
+    from replan.agent import part_scales
+
+    rng = np.random.default_rng(0)
+    latents = np.concatenate([rng.normal(0, 3.0, (500, 8)), rng.normal(0, 0.05, (500, 2)), np.zeros((500, 2))], 1)
+    parts = [slice(0, 8), slice(8, 10), slice(10, 12)]
+    scale = part_scales(latents, parts, np.random.default_rng(1))
+    scaled = latents * scale
+    i, j = np.random.default_rng(2).integers(0, 500, size=(2, 4000))
+    gap = np.abs(scaled[i] - scaled[j])
+    assert gap[:, :8].sum(1).mean() == pytest.approx(1.0, rel=0.1)
+    assert gap[:, 8:10].sum(1).mean() == pytest.approx(1.0, rel=0.1)
+    assert np.all(scale[10:] == 1.0)  # a part that never varies has nothing to weigh
+    assert np.all(scale[:8] == scale[0]) and scale[8] == scale[9]  # one constant per part: ranks kept
+
+
+def test_replan_encodes_scaled_latents_and_decodes_them_back():
+    """With latent_scaling "parts" the robot and object parts weigh the same in the L1 reward over
+    the seen states; "none" is the paper's raw latent; decoding undoes the scale."""
+    import warnings
+
+    from replan.agent import REPlan
+    from replan.config import ConfigError, build_config
+    from replan.diagnose import reward_composition
+    from replan.method import EnvSpec
+
+    spec = EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=1)
+    images = np.random.default_rng(0).integers(0, 255, (64, 64, 64, 3), dtype=np.uint8)
+    scaled = {}
+    for scaling in ("parts", "none"):
+        config = build_config("replan", "push", "pybullet", 0, "smoke", overrides={"latent_scaling": scaling})
+        method = REPlan(config, spec, seed=0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            method.finish_representation(images)
+        scaled[scaling] = method
+    parts = reward_composition(scaled["parts"].pool, 8, np.random.default_rng(0))
+    assert parts["reward_l1_robot_part"] == pytest.approx(parts["reward_l1_object_part"], rel=0.15)
+    raw = scaled["none"].encode(images[:4])
+    assert np.all(scaled["none"].latent_scale == 1.0)
+    np.testing.assert_allclose(scaled["parts"].drm_latent(scaled["parts"].encode(images[:4])), raw, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ConfigError, match="latent_scaling"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"latent_scaling": "per-dim"})
+
+
+def test_a_frozen_static_background_keeps_its_median_start():
+    from replan.drm import DRM, DRMConfig, train_drm
+
+    images = np.random.default_rng(0).integers(0, 255, (32, 64, 64, 3), dtype=np.uint8)
+    for trainable in (True, False):
+        drm = DRM(DRMConfig(bg_static_trainable=trainable))
+        optimizers = drm.optimizers()
+        train_drm(drm, optimizers, images, 1, 8, np.random.default_rng(0))
+        start = drm.bg_static.detach().clone()
+        train_drm(drm, optimizers, images, 3, 8, np.random.default_rng(1))
+        assert torch.equal(start, drm.bg_static.detach()) != trainable

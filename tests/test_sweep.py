@@ -1,0 +1,122 @@
+"""``replan-bench sweep``: a grid of real ``smoke`` runs with the local executor and with Ray (the
+same tables), finished runs kept, a failing run retried once and then reported, bad input refused."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+
+import pytest
+import yaml
+
+from replan.cli import main
+
+GRID = ["--methods", "rig", "replan", "--tasks", "push", "--sims", "pybullet", "--seeds", "0", "--budget", "smoke",
+        "--no-progress"]
+RUNS = ["push-pybullet/rig-s0", "push-pybullet/replan-s0"]
+
+
+def _sweep(out, *extra) -> int:
+    return main(["sweep", *GRID, "--out", str(out), *extra])
+
+
+def _table(out) -> list[dict]:
+    """sweep.csv without the wall-clock column, which differs from run to run."""
+    with open(out / "sweep.csv") as f:
+        return [{k: v for k, v in row.items() if k != "wall_min"} for row in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "local"
+    assert _sweep(out, "--executor", "local", "--workers", "2") == 0
+    return out
+
+
+@pytest.mark.slow
+def test_local_sweep_writes_compare_folders_and_the_sweep_table(local_sweep):
+    for name in ("sweep.md", "sweep.csv", "push-pybullet/comparison.md", "push-pybullet/comparison.csv",
+                 "push-pybullet/learning_curves.png"):
+        assert (local_sweep / name).is_file(), name
+    for run in RUNS:
+        assert (local_sweep / run / "eval.json").is_file(), run
+        assert "=== sweep attempt 1 (new run)" in (local_sweep / run / "train.log").read_text()
+    rows = _table(local_sweep)
+    assert [(r["task"], r["sim"], r["method"], r["seeds"], r["env_steps"]) for r in rows] == [
+        ("push", "pybullet", "rig", "1", "80"), ("push", "pybullet", "replan", "1", "80")]
+    assert "| push | pybullet | rig | 1 |" in (local_sweep / "sweep.md").read_text()
+
+
+@pytest.mark.slow
+def test_ray_executor_trains_the_same_grid_into_the_same_table(local_sweep, tmp_path):
+    import ray  # the `ray` extra, also part of `dev`: this test runs on CI
+
+    out = tmp_path / "ray"
+    ray.init(num_cpus=2, log_to_driver=False)
+    try:
+        assert _sweep(out, "--executor", "ray") == 0
+    finally:
+        ray.shutdown()
+    assert _table(out) == _table(local_sweep)  # success and final distance too: CPU runs are seeded
+    for run in RUNS:  # every evaluation episode, not only the means
+        ours, theirs = (json.loads((folder / run / "eval.json").read_text()) for folder in (out, local_sweep))
+        assert ours["final_distances"] == theirs["final_distances"], run
+
+
+@pytest.mark.slow
+def test_a_finished_grid_is_not_rerun(local_sweep, capsys):
+    stamps = {run: (local_sweep / run / "eval.json").stat().st_mtime_ns for run in RUNS}
+    logs = {run: (local_sweep / run / "train.log").read_text() for run in RUNS}
+    assert _sweep(local_sweep) == 0
+    err = capsys.readouterr().err
+    for run in RUNS:
+        assert f"{run}: finished, not rerun" in err
+        assert (local_sweep / run / "eval.json").stat().st_mtime_ns == stamps[run]
+        assert (local_sweep / run / "train.log").read_text() == logs[run]  # no attempt was started
+
+
+@pytest.mark.slow
+def test_a_failing_run_is_retried_once_then_reported_and_the_grid_goes_on(local_sweep, tmp_path, capsys):
+    out = tmp_path / "failing"
+    shutil.copytree(local_sweep, out)
+    # rig-s0: unfinished, and its config.yaml is another experiment's (as after changing --config
+    # between two sweeps), so resuming it fails every time; replan-s0: unfinished, resumable
+    broken = out / "push-pybullet" / "rig-s0"
+    (broken / "eval.json").unlink()
+    config = yaml.safe_load((broken / "config.yaml").read_text())
+    (broken / "config.yaml").write_text(yaml.safe_dump({**config, "random_action_p": 0.5}, sort_keys=False))
+    (out / "push-pybullet" / "replan-s0" / "eval.json").unlink()
+
+    assert _sweep(out, "--workers", "1") == 1
+    err = capsys.readouterr().err
+    log = (broken / "train.log").read_text()
+    assert "=== sweep attempt 1 (resume)" in log and "=== sweep attempt 2 (resume)" in log
+    assert "holds a different experiment" in log
+    assert "push-pybullet/rig-s0: failed (exit 2), retrying once" in err
+    assert f"push-pybullet/rig-s0: FAILED twice (exit 2); log {broken / 'train.log'}" in err
+    assert "holds a different experiment" in err  # the log's last lines are shown
+    assert "1 of 2 runs failed after a retry (push-pybullet/rig-s0); left out of the tables: push-pybullet/rig" in err
+    assert (out / "push-pybullet" / "replan-s0" / "eval.json").is_file()  # the other run still finished
+    assert [r["method"] for r in _table(out)] == ["replan"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--sims", "nope"], "unknown simulator 'nope'"),
+    (["--methods", "rig", "nope"], "unknown method 'nope'"),
+    (["--tasks", "push", "nowhere"], "unknown task 'nowhere'"),
+    (["--address", "auto"], "--address and --gpus-per-run are for --executor ray"),
+])
+def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, capsys, extra, message):
+    out = tmp_path / "s"
+    assert main(["sweep", *GRID, "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not out.exists()
+
+
+def test_ray_executor_without_ray_says_how_to_install_it(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    assert main(["sweep", *GRID, "--out", str(tmp_path / "s"), "--executor", "ray"]) == 2
+    assert "pip install -e '.[ray]'" in capsys.readouterr().err
