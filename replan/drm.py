@@ -53,10 +53,12 @@ are the objects. ``state_latent`` takes the object-like cells first.
 
 Status, measured with ``replan-bench diagnose`` on the quick budget's runs (3,000 steps of batch
 16; numbers per run in ``benchmarks/results/replan_quick_*/diagnose.json`` and the README): see
-the README's "Training REPlan" table. On ``push`` (PyBullet) the object targets are met (object
-IoU 0.69, z^where position error 0.019 m against 0.126 m for a probe that ignores the image, the
-chosen cell on the puck in 94 % of frames against 54 % for the most present one) and robot IoU is
-just under its target (0.67 against 0.7).
+the README's "Training REPlan" table. On ``push`` (PyBullet) every target is met in the latest run
+(robot IoU 0.72, object IoU 0.91, z^where position error 0.011 m against 0.126 m for a probe that
+ignores the image, the chosen cell on the puck in 95 % of frames against 54 % for the most present
+one; an earlier run, at commit 1b60c74 with the same DRM settings and seed: 0.67 / 0.69 / 0.019 m). On ``push`` in SAPIEN and
+on ``pusher_1`` no cell turned on. Keeping the static background at its median start (not
+learned) did not change that on ``push`` in SAPIEN (tried on the quick budget: 0 cells on).
 """
 
 from __future__ import annotations
@@ -99,10 +101,6 @@ class DRMConfig:
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
-    # False: the static image stays at the median it starts from, so it cannot learn a faint average
-    # of a moving puck (push in SAPIEN, quick budget: a red smear in the learned background and no
-    # cell on); an option to try, not yet measured on a full run, so the default keeps it learned
-    bg_static_trainable: bool = True
     what_clusters: int = 4  # k-means clusters of z^what that tell object cells from robot-link cells
     object_max_near_robot: float = 0.25  # an object cluster's cells lie mostly away from the robot mask
     lr_fg: float = 1e-3
@@ -204,8 +202,7 @@ class DRM(nn.Module):
         # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
         # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
         self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
-        self.bg_static = (nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size), requires_grad=c.bg_static_trainable)
-                          if c.bg_static else None)
+        self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size)) if c.bg_static else None
         if c.robot_branch:  # kept here, between the other branches: the default draws the same initial weights
             self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
             self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
@@ -240,10 +237,10 @@ class DRM(nn.Module):
     # -- parameter groups: SPACE trains the foreground slower than the background ----------------
     def optimizers(self):
         bg = list(self.bg_encoder.parameters()) + list(self.bg_decoder.parameters())
-        if self.bg_static is not None and self.bg_static.requires_grad:
+        if self.bg_static is not None:
             bg.append(self.bg_static)
         bg_ids = {id(p) for p in bg}
-        fg = [p for p in self.parameters() if id(p) not in bg_ids and p is not self.bg_static]
+        fg = [p for p in self.parameters() if id(p) not in bg_ids]
         return torch.optim.Adam(fg, lr=self.config.lr_fg), torch.optim.Adam(bg, lr=self.config.lr_bg)
 
     # -- spatial transformer ------------------------------------------------------------------------

@@ -21,6 +21,7 @@ COLUMNS = [
     ("sim", "eval", "sim", "{}"),
     ("seed", "eval", "seed", "{}"),
     ("budget", "eval", "budget", "{}"),
+    ("latent", "config", "latent_scaling", "{}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -36,6 +37,9 @@ COLUMNS = [
     ("Spearman obj/robot", "diagnose", "spearman", "{}"),
     ("reward L1 robot/object", "diagnose", "reward_parts", "{}"),
 ]
+
+
+DRM_STATE_LATENT_METHODS = ("replan", "replan-no-cm", "replan-no-rem-cm")
 
 
 class ReportError(ValueError):
@@ -60,6 +64,8 @@ def _unfinished(path: Path) -> dict:
 
 
 def load_run(folder: str | Path) -> dict[str, dict]:
+    import yaml
+
     path = Path(folder)
     if (path / EVAL).is_file():
         result = json.loads((path / EVAL).read_text())
@@ -75,7 +81,11 @@ def load_run(folder: str | Path) -> dict[str, dict]:
                                         for k in ("object_distance_spearman", "robot_distance_spearman"))
     if "reward_l1_robot_part" in diagnose:
         diagnose["reward_parts"] = f"{diagnose['reward_l1_robot_part']:.2f}/{diagnose['reward_l1_object_part']:.2f}"
-    return {"eval": result, "diagnose": diagnose}
+    config = yaml.safe_load((path / CONFIG).read_text()) if (path / CONFIG).is_file() else {}
+    config.setdefault("latent_scaling", "none")  # run folders from before the option: the raw latent
+    if config.get("method") not in DRM_STATE_LATENT_METHODS:
+        config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)
+    return {"eval": result, "diagnose": diagnose, "config": config}
 
 
 def rows(folders) -> list[list[str]]:

@@ -353,15 +353,3 @@ def test_replan_encodes_scaled_latents_and_decodes_them_back():
     with pytest.raises(ConfigError, match="latent_scaling"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"latent_scaling": "per-dim"})
 
-
-def test_a_frozen_static_background_keeps_its_median_start():
-    from replan.drm import DRM, DRMConfig, train_drm
-
-    images = np.random.default_rng(0).integers(0, 255, (32, 64, 64, 3), dtype=np.uint8)
-    for trainable in (True, False):
-        drm = DRM(DRMConfig(bg_static_trainable=trainable))
-        optimizers = drm.optimizers()
-        train_drm(drm, optimizers, images, 1, 8, np.random.default_rng(0))
-        start = drm.bg_static.detach().clone()
-        train_drm(drm, optimizers, images, 3, 8, np.random.default_rng(1))
-        assert torch.equal(start, drm.bg_static.detach()) != trainable

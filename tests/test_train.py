@@ -84,7 +84,7 @@ def test_report_shows_where_an_unfinished_run_stopped(tmp_path, capsys):
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert main(["report", str(run)]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1]
-    assert "quick, stopped at epoch 3/150 (evaluated at 2)" in row and "| 50% | 0.040 | 400 |" in row
+    assert "quick, stopped at epoch 3/150 (evaluated at 2) | parts |" in row and "| 50% | 0.040 | 400 |" in row
 
 
 @pytest.mark.slow
