@@ -185,8 +185,9 @@ def policy_rollouts(method, envs, seed: int, episodes: int):
 
     rng = np.random.default_rng(seed)
     horizon = envs.envs[0].unwrapped.scene.horizon
-    rollouts = [run_episodes(envs, method, [seed + e], horizon, explore=False, random_actions=False,
-                             random_action_p=0.0, rng=rng, record=e == 0) for e in range(episodes)]
+    with method.seeded_acting(seed):
+        rollouts = [run_episodes(envs, method, [seed + e], horizon, explore=False, random_actions=False,
+                                 random_action_p=0.0, rng=rng, record=e == 0) for e in range(episodes)]
     return rollouts, rng
 
 

@@ -16,14 +16,18 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
 
 ``state_dict`` / ``load_state_dict`` make a run resumable; ``latent_reward`` is the reward the
 replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's generated goals.
+``seeded_acting(seed)`` wraps an evaluation so that it depends only on the trained model and the
+seed (CEM's samples would otherwise carry on from wherever training left them).
 """
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,28 @@ class Method(ABC):
             batch = buffer.sample(batch_size or budget.batch_size, self.latent_reward, rng, goal_generator=sampler)
             metrics.update(step(batch))
         return metrics
+
+    @contextlib.contextmanager
+    def seeded_acting(self, seed: int):
+        """Acting inside depends only on the trained model and ``seed``: the method's generator
+        ``self.rng`` (planner seeds, projection samples) and torch's are reseeded and fresh planners
+        are made (``self._planners``); all three are put back afterwards, so an evaluation is
+        reproducible and leaves what training draws next unchanged."""
+        saved_rng, saved_planners = getattr(self, "rng", None), getattr(self, "_planners", None)
+        saved_torch = torch.random.get_rng_state()
+        if saved_rng is not None:
+            self.rng = np.random.default_rng(seed)
+        if saved_planners is not None:
+            self._planners = []
+        torch.manual_seed(seed)
+        try:
+            yield
+        finally:
+            if saved_rng is not None:
+                self.rng = saved_rng
+            if saved_planners is not None:
+                self._planners = saved_planners
+            torch.random.set_rng_state(saved_torch)
 
     @abstractmethod
     def state_dict(self) -> dict:

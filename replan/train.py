@@ -131,20 +131,23 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
     )
 
 
-def evaluate(envs, method: Method, config: RunConfig, horizon: int, rng: np.random.Generator,
-             video: str | None = None) -> dict:
+def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str | None = None) -> dict:
+    """The policy on the run's fixed goal set; reproducible: acting is seeded by the run's seed
+    (``Method.seeded_acting``), so two evaluations of the same model agree."""
     seeds = evaluation_seeds(config.seed, config.budget.eval_goals)
     n = config.num_envs
+    rng = np.random.default_rng(EVAL_SEED_BASE + config.seed)
     success, distance, frames = [], [], None
-    for start in range(0, len(seeds), n):
-        batch = seeds[start: start + n]
-        batch = batch + [batch[-1]] * (n - len(batch))  # pad the last batch; extras are dropped
-        ep = run_episodes(envs, method, batch, horizon, explore=False, random_actions=False, random_action_p=0.0,
-                          rng=rng, record=video is not None and start == 0)
-        keep = min(n, len(seeds) - start)
-        success.extend(ep.success[:keep].tolist())
-        distance.extend(ep.final_distance[:keep].tolist())
-        frames = frames or ep.frames
+    with method.seeded_acting(EVAL_SEED_BASE + config.seed):
+        for start in range(0, len(seeds), n):
+            batch = seeds[start: start + n]
+            batch = batch + [batch[-1]] * (n - len(batch))  # pad the last batch; extras are dropped
+            ep = run_episodes(envs, method, batch, horizon, explore=False, random_actions=False, random_action_p=0.0,
+                              rng=rng, record=video is not None and start == 0)
+            keep = min(n, len(seeds) - start)
+            success.extend(ep.success[:keep].tolist())
+            distance.extend(ep.final_distance[:keep].tolist())
+            frames = frames or ep.frames
     if video is not None and frames:
         with atomic_path(video) as tmp:
             imageio.mimwrite(tmp, [np.kron(f, np.ones((4, 4, 1), dtype=np.uint8)) for f in frames], fps=20,
@@ -236,13 +239,15 @@ def train(config: RunConfig, out: str, resume: bool = False, progress: bool = Tr
             state["representation"] = metrics
             checkpoint_now()
         epochs = config.epochs()
+        result = None
         bar = tqdm(total=epochs, initial=state["epoch"], desc="RL epochs", unit="epoch", disable=not progress)
         while state["epoch"] < epochs:
             epoch = state["epoch"] + 1
             row = _train_one_epoch(envs, method, buffer, config, horizon, epoch, rng)
             state["env_steps"] += row["episodes"] * horizon
             if epoch % budget.eval_every == 0 or epoch == epochs:
-                result = evaluate(envs, method, config, horizon, rng)
+                video = str(folder.path / "eval.mp4") if epoch == epochs else None
+                result = evaluate(envs, method, config, horizon, video=video)
                 row.update({"eval/success_rate": result["success_rate"], "eval/final_distance": result["final_distance"]})
             state["epoch"] = epoch
             row.update({"epoch": epoch, "env_steps": state["env_steps"], "wall_s": time.monotonic() - started})
@@ -251,7 +256,8 @@ def train(config: RunConfig, out: str, resume: bool = False, progress: bool = Tr
             bar.update(1)
             bar.set_postfix(success=f"{row['train/success_rate']:.2f}")
         bar.close()
-        result = evaluate(envs, method, config, horizon, rng, video=str(folder.path / "eval.mp4"))
+        if result is None:  # resumed after the last epoch: its evaluation was not kept
+            result = evaluate(envs, method, config, horizon, video=str(folder.path / "eval.mp4"))
     finally:
         envs.close()
         folder.close()

@@ -411,15 +411,17 @@ class RecordStates(gym.Wrapper):
         return out
 
 
-def run_policy(method, env, seeds: list[int], horizon: int) -> dict:
-    """Evaluation-mode episodes of the trained policy on ``seeds`` (one env): success rate, mean final
-    distance, the latent trajectories (E, T+1, D) and REM's pair accuracy on them."""
+def run_policy(method, env, seeds: list[int], horizon: int, acting_seed: int = 0) -> dict:
+    """Evaluation-mode episodes of the trained policy on ``seeds`` (one env), acting seeded by
+    ``acting_seed`` (``Method.seeded_acting``): success rate, mean final distance, the latent
+    trajectories (E, T+1, D) and REM's pair accuracy on them."""
     from replan.train import run_episodes
 
     envs = SyncVectorEnv([lambda: env], autoreset_mode=AutoresetMode.DISABLED)
-    rng = np.random.default_rng(0)
-    episodes = [run_episodes(envs, method, [seed], horizon, explore=False, random_actions=False,
-                             random_action_p=0.0, rng=rng) for seed in seeds]
+    rng = np.random.default_rng(acting_seed)
+    with method.seeded_acting(acting_seed):
+        episodes = [run_episodes(envs, method, [seed], horizon, explore=False, random_actions=False,
+                                 random_action_p=0.0, rng=rng) for seed in seeds]
     latents = np.concatenate([e.latents for e in episodes])
     return {"success_rate": float(np.mean([e.success[0] for e in episodes])),
             "final_distance": float(np.mean([e.final_distance[0] for e in episodes])),
@@ -435,7 +437,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
                      figures: str | Path | None = None, progress: bool = False) -> dict:
     """The run measured in-sim (``reference``) and under each shift towards ``eval_sim``
     (``transfer``): the rows of ``ROWS``, None where a metric does not apply."""
-    from replan.train import evaluation_seeds
+    from replan.train import EVAL_SEED_BASE, evaluation_seeds
 
     torch.set_num_threads(1)
     config, scene, method = run.config, run.scene, run.method
@@ -444,6 +446,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
         raise ValueError(f"the evaluation simulator must differ from the training one ({train_sim})")
     episodes = episodes or config.budget.diagnose_episodes
     seeds = evaluation_seeds(config.seed, config.budget.eval_goals)
+    acting_seed = EVAL_SEED_BASE + config.seed  # as replan.train.evaluate: every condition acts on the same draws
     reference, transfer = {}, {}
     stages = tqdm(total=7, desc=f"{method.name} {train_sim} -> {eval_sim}", unit="stage", disable=not progress)
     done = []
@@ -484,7 +487,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
         stage("policy in-sim")
         recorder = RecordStates(hybrid_env(scene, config, physics=train_sim, images=train_sim))
         try:
-            in_sim = run_policy(method, recorder, seeds, scene.horizon)
+            in_sim = run_policy(method, recorder, seeds, scene.horizon, acting_seed)
             rerendered = render_states(hybrid, recorder.states)[1]
         finally:
             recorder.close()
@@ -494,7 +497,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
             if in_sim["rem_accuracy"] is not None else None)
 
         stage("policy, rendering shift")
-        results = {"images": run_policy(method, hybrid, seeds, scene.horizon)}
+        results = {"images": run_policy(method, hybrid, seeds, scene.horizon, acting_seed)}
         figure = None
         if figures is not None:
             pick = np.linspace(0, len(own["images"]) - 1, PAIR_FIGURE_FRAMES).astype(int)
@@ -506,10 +509,10 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
         stage(f"policy, {condition} shift")
         env = hybrid_env(scene, config, physics=physics, images=images)
         try:
-            results[condition] = run_policy(method, env, seeds, scene.horizon)
+            results[condition] = run_policy(method, env, seeds, scene.horizon, acting_seed)
             if condition == "both":
                 stage("policy, both + alignment")
-                results["aligned"] = run_policy(AlignedMethod(method, alignment), env, seeds, scene.horizon)
+                results["aligned"] = run_policy(AlignedMethod(method, alignment), env, seeds, scene.horizon, acting_seed)
         finally:
             env.close()
     stages.update(len(done) - stages.n)

@@ -180,3 +180,29 @@ def test_diagnostic_sizes_are_not_part_of_the_experiment():
     trained_longer = dataclasses.replace(config, budget=dataclasses.replace(config.budget, epochs=151))
     assert _experiment(measured_more) == _experiment(config)
     assert _experiment(trained_longer) != _experiment(config)
+
+
+@pytest.mark.slow
+def test_evaluation_is_reproducible_and_leaves_training_draws_alone():
+    """Two evaluations of the same REPlan agree episode by episode (CEM's samples are seeded per
+    evaluation), and evaluating does not move the generators training draws from next."""
+    import numpy as np
+    import torch
+
+    from replan.agent import REPlan
+
+    config = build_config("replan", "push", "pybullet", 0, "smoke", overrides={"budget": {"eval_goals": 2}})
+    scene = train_module.task_scene(config)
+    method = REPlan(config, train_module.env_spec(scene, config), seed=0)
+    envs = train_module.make_envs(config, scene)
+    try:
+        images = train_module.explore_images(envs, [7], scene.horizon, np.random.default_rng(0))
+        method.finish_representation(images)
+        first = train_module.evaluate(envs, method, config, scene.horizon)
+        method._planner(0).plan(method.pool[0], method.pool[1], 2)  # training carries on between evaluations
+        before = (method.rng.bit_generator.state, torch.random.get_rng_state())
+        second = train_module.evaluate(envs, method, config, scene.horizon)
+    finally:
+        envs.close()
+    assert first["final_distances"] == second["final_distances"]
+    assert method.rng.bit_generator.state == before[0] and torch.equal(torch.random.get_rng_state(), before[1])
