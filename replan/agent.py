@@ -14,9 +14,10 @@
 - Latent scaling (``RunConfig.latent_scaling``, a choice the paper does not discuss): with
   ``"parts"`` (default) the state latent is multiplied, once DRM is frozen, by one constant per
   part, z^{ro,m} and each object's z^{obj,where}, so that each part's mean L1 distance between
-  random exploration states is 1. Measured on the quick budget with the raw latent (``"none"``),
-  the robot part of the L1 reward was 5-7x the object part: the policy is paid mostly for keeping
-  the arm at the goal image's pose and barely for moving the puck. One scalar per part keeps
+  random exploration states is 1. Measured on the quick budget (``replan-bench diagnose``'s
+  reward_l1_* and the run's drm/latent_scale_*), the raw latent's robot part was 5-20x its object
+  part: the policy was paid mostly for keeping the arm at the goal image's pose and barely for
+  moving the puck. One scalar per part keeps
   distances within a part in the same order (Fig. 5's rank correlations do not change).
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
 

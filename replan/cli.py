@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-from replan.run_folder import atomic_path
+from replan.run_folder import atomic_path, default_run_folder
 
 EXIT_USAGE = 2
 
@@ -257,7 +257,7 @@ def cmd_train(args) -> int:
     load_task(args.task)  # an unknown task or a malformed file fails here, before anything is written
     overrides = load_overrides(args.config) if args.config else None
     config = build_config(args.method, args.task, args.sim, args.seed, args.budget, args.num_envs, overrides)
-    out = args.out or f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}"
+    out = args.out or str(default_run_folder(config))
     result = train(config, out, resume=args.resume, progress=not args.no_progress)
     print(f"\n{'method':<10} {'task':<12} {'sim':<9} {'seed':>4} {'success':>8} {'final dist (m)':>15} "
           f"{'env steps':>10} {'wall (s)':>9}")
@@ -433,7 +433,7 @@ def cmd_transfer(args) -> int:
                    for task in args.task for method in methods for sim, other in sim_pairs]  # all checked first
         directions = []
         for config, other in planned:
-            folder = transfer.default_run_folder(config)
+            folder = default_run_folder(config)
             print(f"[transfer] {config.method} on {Path(config.task).stem} ({config.sim}): "
                   f"{'finished run' if (folder / 'eval.json').is_file() else 'training'} in {folder}", file=sys.stderr)
             transfer.ensure_trained(config, folder, progress=not args.no_progress)

@@ -29,6 +29,12 @@ from pathlib import Path
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
 
 
+def default_run_folder(config) -> Path:
+    """Where ``replan-bench train`` puts a run without ``--out``: runs/<method>-<task>-<sim>-<budget>-s<seed>
+    (``transfer`` looks for finished runs there)."""
+    return Path(f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}")
+
+
 @contextmanager
 def atomic_path(final: Path):
     """Yield a temporary path next to ``final``; move it into place only on success."""

@@ -116,11 +116,6 @@ def other_sim(sim: str) -> str:
 
 
 # -- run folders ------------------------------------------------------------------------------------
-def default_run_folder(config) -> Path:
-    """Where ``replan-bench train`` puts a run by default (so a finished run is reused, not retrained)."""
-    return Path(f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}")
-
-
 def ensure_trained(config, folder: str | Path, progress: bool = True) -> Path:
     """``folder`` holding a finished run of ``config``: reused when it has an evaluation, resumed
     when it was interrupted, trained otherwise (``replan.train.train``)."""
