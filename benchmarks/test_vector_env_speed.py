@@ -9,6 +9,12 @@ once, for each backend, in one run, next to one raw environment as the reference
   (``SyncVectorEnv`` in-process for N = 1, ``AsyncVectorEnv`` worker processes for N > 1), built
   from the run config ``build_config("replan", "push", sim, 0, "smoke", num_envs=N)``.
 
+On a CUDA GPU, ``test_gpu_batch_steps_per_second`` also measures ManiSkill's GPU simulation with
+N = 64 and 256 environments of ``pusher_1`` at 64x64 rgb in one process (``sims.make_vector(...,
+sim_backend="physx_cuda")``): steps/s, its ratio to one CPU SAPIEN environment of the same task in
+the same run, and the GPU memory in use after building and stepping the batch (``extra_info``).
+Without a GPU it is skipped.
+
 One benchmark call is one vector step, N env steps; the episodes are the smoke budget's (40 steps)
 and are reset as a training run resets them, so resets are part of the cost. ``extra_info`` has
 ``steps_per_s`` (N / mean time of a vector step) and its ratio to N = 1 and to the raw env; more
@@ -83,3 +89,55 @@ def test_rendered_env_steps_per_second(benchmark, collector):
     for name, reference in (("ratio_to_N1", (sim, 1)), ("ratio_to_raw", (sim, "raw"))):
         if reference in STEPS_PER_S:
             benchmark.extra_info[name] = round(steps_per_s / STEPS_PER_S[reference], 3)
+
+
+GPU_NUM_ENVS = [64, 256]
+GPU_TASK = "pusher_1"
+GPU_IMAGE = 64
+
+
+def _gpu_memory_in_use_gib() -> float:
+    """Device memory in use by every allocator (PhysX and SAPIEN's renderer allocate outside torch)."""
+    import torch
+
+    free, total = torch.cuda.mem_get_info()
+    return (total - free) / 2**30
+
+
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="ManiSkill's physx_cuda backend needs a CUDA GPU")
+@pytest.mark.parametrize("n", ["cpu-raw", *GPU_NUM_ENVS], ids=lambda n: f"{GPU_TASK}-{n if n == 'cpu-raw' else f'gpu-N{n}'}")
+def test_gpu_batch_steps_per_second(benchmark, n):
+    idle_gib = _gpu_memory_in_use_gib()
+    if n == "cpu-raw":
+        env = sims.make(GPU_TASK, sim="sapien", image_size=GPU_IMAGE, sim_backend="physx_cpu")
+        count, shape = 1, env.action_space.shape
+        env.reset(seed=0)
+    else:
+        env = sims.make_vector(GPU_TASK, sim="sapien", num_envs=n, image_size=GPU_IMAGE, sim_backend="physx_cuda")
+        count, shape = n, env.action_space.shape
+        env.reset(seed=list(range(n)))
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(64, *shape)).astype(np.float32)
+    step = {"t": 0}
+
+    def one_step():
+        _, _, terminated, truncated, _ = env.step(actions[step["t"] % len(actions)])
+        step["t"] += 1
+        if np.any(terminated) or np.any(truncated):
+            env.reset()
+
+    try:
+        for _ in range(3):
+            one_step()
+        benchmark.extra_info.update({"task": GPU_TASK, "num_envs": count, "image": GPU_IMAGE,
+                                     "gpu_memory_gib": round(_gpu_memory_in_use_gib() - idle_gib, 2),
+                                     "device": __import__("torch").cuda.get_device_name()})
+        benchmark(one_step)
+        if benchmark.stats is None:
+            return
+        steps_per_s = count / benchmark.stats.stats.mean
+        STEPS_PER_S[("gpu", n)] = steps_per_s
+        benchmark.extra_info["steps_per_s"] = round(steps_per_s, 1)
+        if ("gpu", "cpu-raw") in STEPS_PER_S:
+            benchmark.extra_info["ratio_to_cpu_raw"] = round(steps_per_s / STEPS_PER_S[("gpu", "cpu-raw")], 2)
+    finally:
+        env.close()

@@ -256,6 +256,8 @@ def cmd_train(args) -> int:
 
     load_task(args.task)  # an unknown task or a malformed file fails here, before anything is written
     overrides = load_overrides(args.config) if args.config else None
+    if args.sim_backend:
+        overrides = {**(overrides or {}), "sim_backend": args.sim_backend}
     config = build_config(args.method, args.task, args.sim, args.seed, args.budget, args.num_envs, overrides)
     out = args.out or str(default_run_folder(config))
     result = train(config, out, resume=args.resume, progress=not args.no_progress)
@@ -479,6 +481,9 @@ def _add_train_options(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
     p.add_argument("--num-envs", type=_positive_int, default=1, help="environments collecting at once")
+    p.add_argument("--sim-backend", default=None, choices=["auto", "physx_cpu", "physx_cuda"],
+                   help="SAPIEN only: physx_cuda simulates all --num-envs in one process on a GPU; "
+                        "physx_cpu one per worker process (default auto: physx_cuda where a GPU exists)")
     p.add_argument("--out", default=None, help="run folder (default runs/<method>-<task>-<sim>-<budget>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--config", default=None, help="YAML file of config overrides (see replan/config.py)")

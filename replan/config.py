@@ -90,6 +90,7 @@ VAE_LATENT_DIMS = {"leap": 16}  # a method's own default vae.latent_dim (LEAP, R
 WITHOUT_CURIOSITY = ("replan-no-cm", "replan-no-rem-cm")  # curiosity_enabled is false and cannot be set true
 WITHOUT_ROBOT_BRANCH = ("dr-grl",)  # drm.robot_branch is false and cannot be set true (baselines/drgrl.py)
 LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
+SIM_BACKENDS = ("auto", "physx_cpu", "physx_cuda")  # RunConfig.sim_backend (= sims.vector.SIM_BACKEND_CHOICES)
 
 
 # baselines/leap.py, baselines/ris.py and baselines/drgrl.py hold the LEAP, RIS and DR-GRL methods,
@@ -120,6 +121,9 @@ class RunConfig:
     sim: str = "pybullet"
     seed: int = 0
     num_envs: int = 1
+    # SAPIEN only (sims/vector.py): "auto" = ManiSkill's GPU simulation with all num_envs in one
+    # process where torch sees a CUDA GPU, else one CPU environment per worker process
+    sim_backend: str = "auto"
     budget: Budget = BUDGETS["smoke"]
     random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
     curiosity_enabled: bool = True
@@ -229,6 +233,8 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         if "budget" in overrides:  # a budget override edits the chosen budget's fields
             overrides["budget"] = {"name": f"{budget}+overrides", **overrides["budget"]}
         config = _replace(config, overrides, "")
+    if config.sim_backend not in SIM_BACKENDS:
+        raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKENDS)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:
         raise ConfigError(f"latent_scaling must be one of {', '.join(LATENT_SCALINGS)}, got {config.latent_scaling!r}")
     if method in WITHOUT_CURIOSITY and config.curiosity_enabled:

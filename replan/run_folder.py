@@ -26,6 +26,8 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
+from sims.vector import resolve_sim_backend
+
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
 
 
@@ -72,7 +74,7 @@ def _git_commit() -> str | None:
     return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
-def provenance(task_file: Path, scene, seed: int, sim: str) -> dict:
+def provenance(task_file: Path, scene, seed: int, sim: str, sim_backend: str = "auto") -> dict:
     versions = {}
     for package in ("replan-bench", "torch", "numpy", "gymnasium", "pybullet", "sapien", "mani-skill"):
         try:
@@ -84,6 +86,7 @@ def provenance(task_file: Path, scene, seed: int, sim: str) -> dict:
         "python": platform.python_version(),
         "machine": f"{platform.machine()} ({os.cpu_count()} cores)",
         "sim": sim,
+        "sim_backend": resolve_sim_backend(sim_backend) if sim == "sapien" else None,
         "dt": scene.physics.dt,
         "substeps": scene.physics.substeps,
         "control_dt": scene.physics.control_dt,

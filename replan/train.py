@@ -6,9 +6,9 @@
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
 
-Collection is vectorised from the start (issue 6): ``num_envs`` copies of the task run in worker
-processes (gymnasium's ``AsyncVectorEnv``; one env runs in-process) and every method acts on a
-batch. A run killed at any point resumes from its last checkpoint with ``--resume`` and loses at
+Collection is vectorised from the start (issue 6): ``num_envs`` copies of the task
+(``sims.make_vector``: worker processes on a CPU, one batched ManiSkill GPU simulation for SAPIEN
+on a GPU) and every method acts on a batch. A run killed at any point resumes from its last checkpoint with ``--resume`` and loses at
 most one epoch (or one representation chunk). The evaluation goal set depends only on the task
 and the seed (``evaluation_seeds``), so every method is compared on the same goals.
 """
@@ -16,7 +16,6 @@ and the seed (``evaluation_seeds``), so every method is compared on the same goa
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from dataclasses import dataclass
 
@@ -24,7 +23,6 @@ import gymnasium as gym
 import imageio.v2 as imageio
 import numpy as np
 import torch
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from tqdm.auto import tqdm
 
 import sims
@@ -66,11 +64,9 @@ def task_scene(config: RunConfig):
 
 
 def make_envs(config: RunConfig, scene) -> gym.vector.VectorEnv:
-    factory = functools.partial(sims.make, scene, sim=config.sim, obs_mode="rgb", image_size=config.budget.image_size)
-    fns = [factory] * config.num_envs
-    if config.num_envs == 1:
-        return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
-    return AsyncVectorEnv(fns, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+    """The run's ``num_envs`` environments (``sims.make_vector``: worker processes, or SAPIEN's GPU batch)."""
+    return sims.make_vector(scene, config.sim, config.num_envs, obs_mode="rgb", image_size=config.budget.image_size,
+                            sim_backend=config.sim_backend)
 
 
 def env_spec(scene, config: RunConfig) -> EnvSpec:
@@ -208,7 +204,8 @@ def train(config: RunConfig, out: str, resume: bool = False, progress: bool = Tr
     config = prepare_folder(folder, config, resume)
     scene = task_scene(config)
     spec = env_spec(scene, config)
-    write_json(folder.path / PROVENANCE, provenance(resolve_task(config.task), scene, config.seed, config.sim))
+    write_json(folder.path / PROVENANCE, provenance(resolve_task(config.task), scene, config.seed, config.sim,
+                                                              config.sim_backend))
     rng = np.random.default_rng(config.seed)
     torch.manual_seed(config.seed)
     method = make_method(config, spec)

@@ -3,6 +3,7 @@
     env = sims.make("pusher_1", sim="pybullet", obs_mode="rgb")
     env = sims.make("path/to/my_task.yaml", sim="sapien")
     env = gymnasium.make("replan_bench/pusher_1-v0", sim="sapien")
+    envs = sims.make_vector("pusher_1", sim="sapien", num_envs=4)   # a gymnasium VectorEnv
 
 This package knows nothing of learning; learning code sees only the GoalEnv it returns.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 from sims.goal_env import OBS_MODES, SIMULATORS, ReplanGoalEnv
 from sims.scene import Scene, SceneError
 from sims.tasks import UnknownTaskError, load_task, task_names
+from sims.vector import make_vector
 
 
 def make(task: str, sim: str = "pybullet", obs_mode: str = "rgb", **kwargs) -> ReplanGoalEnv:
@@ -27,6 +29,6 @@ def make(task: str, sim: str = "pybullet", obs_mode: str = "rgb", **kwargs) -> R
     return ReplanGoalEnv(scene, sim=sim, obs_mode=obs_mode, **kwargs)
 
 
-__all__ = ["OBS_MODES", "SIMULATORS", "ReplanGoalEnv", "Scene", "SceneError", "UnknownTaskError", "make", "task_names"]
+__all__ = ["OBS_MODES", "SIMULATORS", "ReplanGoalEnv", "Scene", "SceneError", "UnknownTaskError", "make", "make_vector", "task_names"]
 
 import sims.registration  # noqa: E402,F401  (registers replan_bench/<task>-v0 with gymnasium)

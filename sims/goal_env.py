@@ -72,6 +72,7 @@ class ReplanGoalEnv(gym.Env):
         robot_variant: str | None = None,
         render_mode: str | None = "rgb_array",
         sim_backend: str | None = None,
+        backend: Backend | None = None,
     ):
         if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {', '.join(OBS_MODES)}")
@@ -83,7 +84,10 @@ class ReplanGoalEnv(gym.Env):
             image_size = (image_size, image_size)
         self.scene, self.sim, self.obs_mode, self.render_mode = scene, sim, obs_mode, render_mode
         extra = {"sim_backend": sim_backend} if sim_backend else {}
-        self.physics: Backend = make_backend(sim, scene, image_size, robot_variant, **(extra if sim == "sapien" else {}))
+        if backend is not None and (backend.sim_name != sim or render_sim not in (None, sim)):
+            raise ValueError(f"backend= is a {backend.sim_name} backend: it needs sim={backend.sim_name!r} and no render_sim")
+        self.physics: Backend = backend or make_backend(sim, scene, image_size, robot_variant,
+                                                        **(extra if sim == "sapien" else {}))
         self.renderer: Backend = self.physics
         if render_sim is not None and render_sim != sim:
             self.renderer = make_backend(render_sim, scene, image_size, robot_variant,
@@ -165,7 +169,15 @@ class ReplanGoalEnv(gym.Env):
         return SimState(qpos=q, qvel=np.zeros_like(q), joint_targets=targets, objects=objects)
 
     # -- gymnasium API --------------------------------------------------------------------------
+    # reset and step are written as phases so that ``sims.vector.SapienVectorEnv`` can run each
+    # phase for all its environments before the next (one batched render, one physics step).
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._begin_reset(seed, options)
+        self._take_goal_image()
+        self._set_start()
+        return self._reset_observation()
+
+    def _begin_reset(self, seed: int | None, options: dict | None) -> None:
         super().reset(seed=seed)
         self._check_open()
         episode_seed = int(self.np_random.integers(2**31 - 1))
@@ -176,11 +188,16 @@ class ReplanGoalEnv(gym.Env):
         self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose
         self._set_all(self._state_for(self.episode, at_goal=True))
+
+    def _take_goal_image(self) -> None:
         self.goal_image = self.renderer.render_rgb()
-        start = self._state_for(self.episode, at_goal=False)
-        self._set_all(start)
+
+    def _set_start(self) -> None:
+        self._set_all(self._state_for(self.episode, at_goal=False))
         self._ee_target = self._start_ee()
         self._elapsed = 0
+
+    def _reset_observation(self):
         obs = self._observation()
         return obs, self._info(obs)
 
@@ -191,6 +208,12 @@ class ReplanGoalEnv(gym.Env):
             self.renderer.set_state(state)
 
     def step(self, action):
+        self._apply_action(action)
+        self.physics.step(self.scene.physics.substeps)
+        return self._finish_step()
+
+    def _apply_action(self, action) -> None:
+        """Validate the action and hand the backend its joint targets (no physics step)."""
         self._check_open()
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
@@ -207,7 +230,9 @@ class ReplanGoalEnv(gym.Env):
         self._limit_target_lead()
         self._q_command = self._arm_ik(self._ee_target, self._q_command, IK_ITERATIONS_STEP)
         self.physics.set_joint_targets(np.concatenate([self._q_command, [self._finger(), self._finger()]]))
-        self.physics.step(self.scene.physics.substeps)
+
+    def _finish_step(self):
+        """After the physics step: observation, reward, termination, truncation and info."""
         self._elapsed += 1
         obs = self._observation()
         info = self._info(obs)

@@ -4,8 +4,8 @@
 ``_load_agent``, ``_load_scene``, lighting, ``_initialize_episode``, ``evaluate``); goals, rewards
 and observations live in the simulator-agnostic GoalEnv, so the task only builds bodies. The robot
 is a subclass of ManiSkill's Panda agent loading the same generated URDF as the PyBullet backend
-(``ee_link_name = "panda_grasptarget"``), driven by ManiSkill's ``pd_joint_pos`` controller with
-the joint targets from ``sims/kinematics.py``.
+(``ee_link_name = "panda_grasptarget"``); its joint drives (configured by ManiSkill's
+``pd_joint_pos`` controller) get the joint targets from ``sims/kinematics.py`` directly.
 
 Choices that keep it comparable with the PyBullet backend:
 - ``sim_freq = 1/dt`` and ``control_freq = 1/(dt * substeps)`` from the task file;
@@ -15,11 +15,14 @@ Choices that keep it comparable with the PyBullet backend:
   motors hold the arm against gravity, so both arms track the targets;
 - colours are sRGB in the task file and converted to SAPIEN's linear shading space; light
   intensities are used as given (PyBullet: diffuse coefficient 1, ambient = mean ambient);
-- CPU simulation (``physx_cpu``) here; ``sim_backend="physx_cuda"`` where a GPU exists.
+- CPU simulation (``physx_cpu``, one copy of the scene per process) on a CPU machine;
+  ``sim_backend="physx_cuda"`` where a GPU exists, with ``num_envs`` copies simulated and
+  rendered together in one process (:class:`SapienScenes`; ``sims.make_vector``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -37,6 +40,7 @@ from sims.robot_assets import EE_LINK, panda_urdf
 from sims.scene import Scene
 
 CAMERA_UID = "task_camera"
+SIM_BACKENDS = ("physx_cpu", "physx_cuda")
 ARM_STIFFNESS = 1e5
 ARM_DAMPING = 1e3
 ARM_FORCE_LIMIT_N = 100.0  # as the PyBullet backend's motors
@@ -216,7 +220,240 @@ def _dims(body) -> dict:
     return {"radius": body.radius}
 
 
+class SapienScenes:
+    """``num_envs`` copies of one task scene in one ManiSkill environment, with batched verbs.
+
+    Rows are environment indices. On ``physx_cuda`` ManiSkill simulates every copy at once on the
+    GPU and renders all their cameras in one batched call; ``physx_cpu`` holds one copy (ManiSkill
+    refuses ``num_envs > 1`` on its CPU backend), and a CPU machine runs several in worker
+    processes (``sims.vector``). Both go through this class, so the code a GPU runs with N copies is
+    the code the CPU tests run with one.
+
+    Writes (``set_state``, ``set_joint_targets``) are buffered on the GPU and applied once before
+    the next read, step or render; every read is cached until the state changes, so N environments
+    reading their row after one step cost one transfer and one render, not N.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        image_size: tuple[int, int],
+        robot_variant: str | None = None,
+        sim_backend: str = "physx_cpu",
+        num_envs: int = 1,
+    ):
+        if sim_backend not in SIM_BACKENDS:
+            raise ValueError(f"unknown SAPIEN sim_backend {sim_backend!r}; choose one of {', '.join(SIM_BACKENDS)}")
+        if sim_backend == "physx_cuda" and not torch.cuda.is_available():
+            raise ValueError("sim_backend='physx_cuda' needs a CUDA GPU and none is visible to torch; "
+                             "use sim_backend='physx_cpu' (one environment per process)")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        if sim_backend == "physx_cpu" and num_envs > 1:
+            raise ValueError(f"ManiSkill's CPU backend simulates one environment per process, got num_envs={num_envs}; "
+                             "use sim_backend='physx_cuda' on a GPU, or sims.make_vector (worker processes)")
+        self.scene, self.num_envs, self.sim_backend, self.image_size = scene, num_envs, sim_backend, tuple(image_size)
+        uid = _agent_class(robot_variant or scene.robot.variant)
+        self.env: SceneTaskEnv | None = SceneTaskEnv(
+            task_scene=scene,
+            image_size=image_size,
+            robot_uids=uid,
+            obs_mode="none",
+            reward_mode="none",
+            control_mode="pd_joint_pos",
+            sim_backend=sim_backend,
+            render_backend="gpu" if sim_backend == "physx_cuda" else "cpu",
+            num_envs=num_envs,
+        )
+        env = self.env
+        env.reset(seed=0)
+        self.gpu = bool(env.gpu_sim_enabled)
+        self.device = env.device
+        self._robot = env.agent.robot
+        names = [j.name for j in self._robot.get_active_joints()]
+        self._order = [names.index(n) for n in JOINT_NAMES]  # our order -> ManiSkill's
+        joints = {j.name: j for j in self._robot.get_active_joints()}
+        self._joints = [joints[n] for n in JOINT_NAMES]
+        # CPU PhysX: drive targets set on the joints directly (ManiSkill's controller costs ~0.4 ms a step)
+        self._physx_joints = None if self.gpu else [joint._objs[0] for joint in self._joints]
+        self._ee = next(link for link in self._robot.links if link.name == EE_LINK)
+        self._sensor = env._sensors[CAMERA_UID]
+        self.movable = [o.name for o in scene.objects]
+        self._targets = np.zeros((num_envs, len(JOINT_NAMES)))
+        self._state_dirty = False  # GPU: written rows not yet applied to the simulation
+        self._targets_dirty = False  # GPU: drive targets not yet applied
+        self._cache: dict = {}  # reads of the current state (cleared whenever it changes)
+        self.captures = 0  # camera captures so far (each renders every row)
+
+    def segmentation_lookup(self, labels: dict[str, int]) -> np.ndarray:
+        """SAPIEN per-scene ids -> our segmentation labels (identical in every row)."""
+        ids = {name: int(actor.per_scene_id[0]) for name, actor in self.env.bodies.items()}
+        link_ids = [int(link.per_scene_id[0]) for link in self._robot.links]
+        lookup = np.zeros(max([*ids.values(), *link_ids]) + 1, dtype=np.int32)
+        for name, sid in ids.items():
+            lookup[sid] = labels[name]
+        lookup[link_ids] = labels["robot"]
+        return lookup
+
+    def views(self) -> list[SapienBackend]:
+        """One :class:`SapienBackend` per row; closing them leaves the batch open."""
+        return [SapienBackend(self.scene, self.image_size, scenes=self, row=row) for row in range(self.num_envs)]
+
+    # -- writes ----------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _only_rows(self, rows: list[int]):
+        """ManiSkill's setters write the rows flagged in ``scene._reset_mask`` (as its partial reset does)."""
+        scene = self.env.scene
+        previous = scene._reset_mask.clone()
+        scene._reset_mask[:] = False
+        scene._reset_mask[rows] = True
+        try:
+            yield
+        finally:
+            scene._reset_mask = previous
+
+    def _changed(self) -> None:
+        self._cache.clear()
+
+    def _to_ms(self, values: np.ndarray) -> torch.Tensor:
+        values = np.atleast_2d(values)
+        out = np.zeros((len(values), len(JOINT_NAMES)))
+        out[:, self._order] = values
+        return torch.as_tensor(out, dtype=torch.float32, device=self.device)
+
+    def _drop_contact_cache(self) -> None:
+        """PhysX keeps each touching pair's contact patches (and the friction anchors and impulses
+        that warm-start its solver) across teleports, so the step after ``set_state`` depended on
+        where bodies had been before. Moving the robot and objects apart and out of reach and
+        taking one physics step releases every pair; ``set_state`` then overwrites all poses and
+        velocities, so the step leaves no other trace. CPU backend only: on the GPU a step would
+        move every row, and teleported rows start from the state they are given."""
+        root = self._robot.pose
+        self._robot.set_root_pose(Pose.create_from_pq(p=torch.tensor([1000.0, 1000.0, 1000.0])))
+        for i, name in enumerate(self.movable):
+            far = torch.tensor([1000.0 + 10.0 * (i + 1), 1000.0, 1000.0])
+            self.env.bodies[name].set_pose(Pose.create_from_pq(p=far))
+        self.env.scene.step()
+        self._robot.set_root_pose(root)
+
+    def set_state(self, row: int, state: SimState) -> None:
+        if not self.gpu:
+            self._drop_contact_cache()
+
+        def vec(values):
+            return torch.as_tensor(np.asarray(values), dtype=torch.float32, device=self.device).unsqueeze(0)
+
+        with self._only_rows([row]):
+            self._robot.set_qpos(self._to_ms(state.qpos))
+            self._robot.set_qvel(self._to_ms(state.qvel))
+            for name, s in state.objects.items():
+                actor = self.env.bodies[name]
+                actor.set_pose(Pose.create_from_pq(p=vec(s[:3]), q=vec(s[3:7])))
+                if self.scene.object(name).fixed:
+                    continue
+                actor.set_linear_velocity(vec(s[7:10]))
+                actor.set_angular_velocity(vec(s[10:13]))
+        self._state_dirty = self.gpu
+        self._changed()
+        self.set_joint_targets(row, state.joint_targets)
+
+    def set_joint_targets(self, row: int, targets: np.ndarray) -> None:
+        self._targets[row] = np.asarray(targets, dtype=np.float64)
+        if self._physx_joints is not None:
+            for joint, target in zip(self._physx_joints, self._targets[row]):
+                joint.set_drive_target(float(target))
+        else:
+            self._targets_dirty = True
+
+    def _flush_state(self) -> None:
+        if self._state_dirty:
+            scene = self.env.scene
+            scene._gpu_apply_all()
+            scene.px.gpu_update_articulation_kinematics()
+            scene._gpu_fetch_all()
+            self._state_dirty = False
+
+    def _flush_targets(self) -> None:
+        if self._targets_dirty:
+            targets = torch.as_tensor(self._targets, dtype=torch.float32, device=self.device)
+            self._robot.set_joint_drive_targets(targets, joints=self._joints)
+            self.env.scene.px.gpu_apply_articulation_target_position()
+            self._targets_dirty = False
+
+    def step(self, substeps: int) -> None:
+        """Advance every row by ``substeps`` physics steps (one control step)."""
+        self._flush_state()
+        self._flush_targets()
+        scene = self.env.scene
+        for _ in range(substeps):
+            scene.step()
+        if self.gpu:
+            scene._gpu_fetch_all()
+        self._changed()
+
+    # -- reads (cached until the state changes) --------------------------------------------------
+    def _read(self, key, compute):
+        if key not in self._cache:
+            self._flush_state()
+            self._cache[key] = compute()
+        return self._cache[key]
+
+    def targets(self, row: int) -> np.ndarray:
+        return self._targets[row].copy()
+
+    def qpos(self) -> np.ndarray:
+        return self._read("qpos", lambda: self._robot.get_qpos().cpu().numpy().astype(np.float64)[:, self._order])
+
+    def qvel(self) -> np.ndarray:
+        return self._read("qvel", lambda: self._robot.get_qvel().cpu().numpy().astype(np.float64)[:, self._order])
+
+    def ee_positions(self) -> np.ndarray:
+        return self._read("ee", lambda: self._ee.pose.p.cpu().numpy().astype(np.float64))
+
+    def object_states(self, name: str) -> np.ndarray:
+        """(N, 13) pose (position, wxyz quaternion) and linear + angular velocity of one object."""
+
+        def compute():
+            actor = self.env.bodies[name]
+            pose = actor.pose.raw_pose.cpu().numpy()
+            if self.scene.object(name).fixed:
+                vel = np.zeros((self.num_envs, 6))
+            else:
+                vel = np.concatenate([actor.linear_velocity.cpu().numpy(), actor.angular_velocity.cpu().numpy()], axis=1)
+            return np.concatenate([pose, vel], axis=1).astype(np.float64)
+
+        return self._read(("object", name), compute)
+
+    def _capture(self, rgb: bool, segmentation: bool) -> dict:
+        self.env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        self._sensor.capture()
+        self.captures += 1
+        return self._sensor.get_obs(rgb=rgb, depth=False, position=False, segmentation=segmentation)
+
+    def rgb(self) -> np.ndarray:
+        """(N, H, W, 3) uint8 camera images of every row, one batched render."""
+        return self._read("rgb", lambda: self._capture(rgb=True, segmentation=False)["rgb"].cpu().numpy().astype(np.uint8))
+
+    def segmentation(self) -> np.ndarray:
+        """(N, H, W) SAPIEN per-scene ids of every row."""
+        return self._read("seg", lambda: self._capture(rgb=False, segmentation=True)["segmentation"][..., 0]
+                          .cpu().numpy().astype(np.int64))
+
+    def close(self) -> None:
+        if self.env is not None:
+            try:
+                self.env.close()
+            finally:
+                self.env = None
+
+
 class SapienBackend(Backend):
+    """One environment of the SAPIEN backend: row ``row`` of a :class:`SapienScenes`.
+
+    Built alone (``SapienBackend(scene, ...)``) it owns a one-row batch; ``SapienScenes.views()``
+    gives one per row of a larger batch, which only the batch may step (all rows at once).
+    """
+
     sim_name = "sapien"
 
     def __init__(
@@ -225,145 +462,65 @@ class SapienBackend(Backend):
         image_size: tuple[int, int] | None = None,
         robot_variant: str | None = None,
         sim_backend: str = "physx_cpu",
+        *,
+        scenes: SapienScenes | None = None,
+        row: int = 0,
     ):
         super().__init__(scene, image_size)
-        uid = _agent_class(robot_variant or scene.robot.variant)
-        self._env: SceneTaskEnv | None = SceneTaskEnv(
-            task_scene=scene,
-            image_size=(self.camera.width, self.camera.height),
-            robot_uids=uid,
-            obs_mode="none",
-            reward_mode="none",
-            control_mode="pd_joint_pos",
-            sim_backend=sim_backend,
-            render_backend="gpu" if sim_backend == "physx_cuda" else "cpu",
-            num_envs=1,
-        )
-        env = self._env
-        env.reset(seed=0)
-        self._robot = env.agent.robot
-        names = [j.name for j in self._robot.get_active_joints()]
-        self._order = [names.index(n) for n in JOINT_NAMES]  # our order -> ManiSkill's
-        self._ee = next(link for link in self._robot.links if link.name == EE_LINK)
-        self._sensor = env._sensors[CAMERA_UID]
-        self._targets = np.zeros(len(JOINT_NAMES))
-        self._label_lookup = self._segmentation_lookup()
-        joints = {j.name: j for j in self._robot.get_active_joints()}
-        self._physx_joints = None if env.gpu_sim_enabled else [joints[n]._objs[0] for n in JOINT_NAMES]
-        # pd_joint_pos without interpolation does nothing between substeps: skip the hook then
-        self._interpolating = any(
-            getattr(c.config, "interpolate", False) for c in env.agent.controller.controllers.values()
-        )
-
-    def _segmentation_lookup(self) -> np.ndarray:
-        env = self._env
-        ids = {name: int(actor.per_scene_id[0]) for name, actor in env.bodies.items()}
-        link_ids = [int(link.per_scene_id[0]) for link in self._robot.links]
-        lookup = np.zeros(max([*ids.values(), *link_ids]) + 1, dtype=np.int32)
-        for name, sid in ids.items():
-            lookup[sid] = self.labels[name]
-        lookup[link_ids] = self.labels["robot"]
-        return lookup
+        self._owns = scenes is None
+        if scenes is None:
+            scenes = SapienScenes(scene, (self.camera.width, self.camera.height), robot_variant, sim_backend)
+        self._scenes: SapienScenes | None = scenes
+        self.row = row
+        self._label_lookup = scenes.segmentation_lookup(self.labels)
 
     @property
     def maniskill_env(self) -> SceneTaskEnv:
-        return self._env
+        return self.scenes.env
+
+    @property
+    def scenes(self) -> SapienScenes:
+        if self._scenes is None:
+            raise RuntimeError("this SAPIEN backend is closed")
+        return self._scenes
 
     # -- verbs -----------------------------------------------------------------------------------
-    def _to_ms(self, values: np.ndarray) -> torch.Tensor:
-        out = np.zeros(len(JOINT_NAMES))
-        out[self._order] = values
-        return torch.as_tensor(out, dtype=torch.float32).unsqueeze(0)
-
-    def _drop_contact_cache(self) -> None:
-        """PhysX keeps each touching pair's contact patches (and the friction anchors and impulses
-        that warm-start its solver) across teleports, so the step after ``set_state`` depended on
-        where bodies had been before. Moving the robot and objects apart and out of reach and
-        taking one physics step releases every pair; ``set_state`` then overwrites all poses and
-        velocities, so the step leaves no other trace. CPU backend only (the GPU backend resets
-        whole scenes)."""
-        if self._env.gpu_sim_enabled:
-            return
-        root = self._robot.pose
-        self._robot.set_root_pose(Pose.create_from_pq(p=torch.tensor([1000.0, 1000.0, 1000.0])))
-        for i, name in enumerate(self.movable):
-            far = torch.tensor([1000.0 + 10.0 * (i + 1), 1000.0, 1000.0])
-            self._env.bodies[name].set_pose(Pose.create_from_pq(p=far))
-        self._env.scene.step()
-        self._robot.set_root_pose(root)
-
     def set_state(self, state: SimState) -> None:
-        self._drop_contact_cache()
-        self._robot.set_qpos(self._to_ms(state.qpos))
-        self._robot.set_qvel(self._to_ms(state.qvel))
-        for name, s in state.objects.items():
-            actor = self._env.bodies[name]
-            actor.set_pose(Pose.create_from_pq(p=torch.as_tensor(s[:3]).float(), q=torch.as_tensor(s[3:7]).float()))
-            if self.scene.object(name).fixed:
-                continue
-            actor.set_linear_velocity(torch.as_tensor(s[7:10]).float().unsqueeze(0))
-            actor.set_angular_velocity(torch.as_tensor(s[10:13]).float().unsqueeze(0))
-        self.set_joint_targets(state.joint_targets)
+        self.scenes.set_state(self.row, state)
 
     def get_state(self) -> SimState:
-        qpos = self._robot.get_qpos()[0].cpu().numpy().astype(np.float64)[self._order]
-        qvel = self._robot.get_qvel()[0].cpu().numpy().astype(np.float64)[self._order]
-        objects = {}
-        for name in self.movable:
-            actor = self._env.bodies[name]
-            pose = actor.pose.raw_pose[0].cpu().numpy()
-            if self.scene.object(name).fixed:
-                vel = np.zeros(6)
-            else:
-                vel = np.concatenate([actor.linear_velocity[0].cpu().numpy(), actor.angular_velocity[0].cpu().numpy()])
-            objects[name] = np.concatenate([pose, vel]).astype(np.float64)
-        return SimState(qpos=qpos, qvel=qvel, joint_targets=self._targets.copy(), objects=objects)
+        scenes = self.scenes
+        objects = {name: scenes.object_states(name)[self.row].copy() for name in self.movable}
+        return SimState(qpos=scenes.qpos()[self.row].copy(), qvel=scenes.qvel()[self.row].copy(),
+                        joint_targets=scenes.targets(self.row), objects=objects)
 
     def set_joint_targets(self, targets: np.ndarray) -> None:
-        self._targets = np.asarray(targets, dtype=np.float64).copy()
-        if self._physx_joints is not None:
-            # CPU PhysX: set the drives directly; ManiSkill's controller path costs ~0.4 ms a step
-            for joint, target in zip(self._physx_joints, self._targets):
-                joint.set_drive_target(float(target))
-            return
-        # pd_joint_pos action: 7 absolute arm joint targets + one (mimicked) finger target, which
-        # ManiSkill's gripper controller takes normalised to [-1, 1] over its [-0.01, 0.04] m range
-        gripper = self._env.agent.controller.controllers["gripper"].config
-        finger = 2 * (self._targets[7] - gripper.lower) / (gripper.upper - gripper.lower) - 1
-        action = np.concatenate([self._targets[:7], [finger]]).astype(np.float32)
-        self._env.agent.set_action(torch.as_tensor(action).unsqueeze(0))
+        self.scenes.set_joint_targets(self.row, targets)
 
     def step(self, substeps: int) -> None:
-        env = self._env
-        for _ in range(substeps):
-            if self._interpolating:
-                env.agent.before_simulation_step()
-            env.scene.step()
+        scenes = self.scenes
+        if scenes.num_envs > 1:
+            raise RuntimeError(f"this SAPIEN environment is one of {scenes.num_envs} simulated together; "
+                               "step them all at once through sims.make_vector(...).step(actions)")
+        scenes.step(substeps)
 
     def object_position(self, name: str) -> np.ndarray:
-        return self._env.bodies[name].pose.p[0].numpy().astype(np.float64)
+        return self.scenes.object_states(name)[self.row, :3].copy()
 
     def ee_position(self) -> np.ndarray:
-        return self._ee.pose.p[0].cpu().numpy().astype(np.float64)
-
-    def _capture(self, rgb: bool, segmentation: bool) -> dict:
-        self._env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-        self._sensor.capture()
-        return self._sensor.get_obs(rgb=rgb, depth=False, position=False, segmentation=segmentation)
+        return self.scenes.ee_positions()[self.row].copy()
 
     def render_rgb(self) -> np.ndarray:
-        return self._capture(rgb=True, segmentation=False)["rgb"][0].cpu().numpy().astype(np.uint8)
+        return self.scenes.rgb()[self.row].copy()
 
     def render_segmentation(self) -> np.ndarray:
-        seg = self._capture(rgb=False, segmentation=True)["segmentation"][0, ..., 0].cpu().numpy().astype(np.int64)
+        seg = self.scenes.segmentation()[self.row]
         out = np.zeros(seg.shape, dtype=np.int32)
         known = seg < len(self._label_lookup)
         out[known] = self._label_lookup[seg[known]]
         return out
 
     def close(self) -> None:
-        if self._env is not None:
-            try:
-                self._env.close()
-            finally:
-                self._env = None
+        if self._scenes is not None and self._owns:
+            self._scenes.close()
+        self._scenes = None
