@@ -38,6 +38,7 @@ from replan.her import HERConfig
 from replan.planner import PlannerConfig
 from replan.rem import REMConfig
 from replan.td3 import TD3Config
+from sims.sampling import OBJECT_STARTS
 
 if TYPE_CHECKING:
     from baselines.drgrl import DRGRLConfig
@@ -126,6 +127,10 @@ class RunConfig:
     sim_backend: str = "auto"
     budget: Budget = BUDGETS["smoke"]
     random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
+    # where objects start in the random-exploration episodes that train the representation:
+    # "task" (the task's start region) or "start_or_goal" (its start or its goal region, half the
+    # time each; sims/sampling.py), for tasks whose objects always start in one spot (pusher_1)
+    exploration_object_starts: str = "task"
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
@@ -233,6 +238,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         if "budget" in overrides:  # a budget override edits the chosen budget's fields
             overrides["budget"] = {"name": f"{budget}+overrides", **overrides["budget"]}
         config = _replace(config, overrides, "")
+    if config.exploration_object_starts not in OBJECT_STARTS:
+        raise ConfigError(f"exploration_object_starts must be one of {', '.join(OBJECT_STARTS)}, "
+                          f"got {config.exploration_object_starts!r}")
     if config.sim_backend not in SIM_BACKENDS:
         raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKENDS)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:

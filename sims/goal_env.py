@@ -16,6 +16,9 @@
 - ``compute_reward`` is sparse (0 on success, -1 otherwise), vectorised over leading axes.
   Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
   goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.
+- ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator) and
+  ``object_starts`` (``"task"``, or ``"start_or_goal"``: objects may also start in their goal
+  region; ``sims/sampling.py``).
 - The goal image is rendered at reset with the goal objects at their goals and the robot at its
   start pose, before the episode's first state is set, so it never disturbs the episode.
 - Evaluation-only extras: :meth:`render_segmentation`, :attr:`camera` (intrinsics/extrinsics),
@@ -183,7 +186,8 @@ class ReplanGoalEnv(gym.Env):
         episode_seed = int(self.np_random.integers(2**31 - 1))
         if options and "episode_seed" in options:
             episode_seed = int(options["episode_seed"])
-        self.episode = sample_episode(self.scene, episode_seed)
+        object_starts = (options or {}).get("object_starts", "task")
+        self.episode = sample_episode(self.scene, episode_seed, object_starts)
         # before the states below are built: their fingers follow the gripper, not last episode's
         self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose

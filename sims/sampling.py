@@ -10,6 +10,10 @@ An :class:`Episode` holds everything a backend needs to reset: each object's pos
   ``goal.min_start_distance`` from the object's start, and with ``goal.must_go_around_obstacle``
   the straight segment from start to goal crosses an obstacle, so a greedy push cannot succeed;
 - ``on:`` placements put the goal on top of a fixed object (pick_place: cube on its base).
+
+``object_starts="start_or_goal"`` (a reset option, for data collection) moves each movable object
+that has a goal region, half the time, to a free point of that region instead of its start: in ``pusher_1`` the puck otherwise starts within 1 cm of one spot, so
+images of random exploration never show it anywhere else.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from sims.scene import Sampler, Scene
 CLEARANCE_M = 0.01
 EE_CLEARANCE_M = 0.03  # objects and goals keep this far from the end effector's start
 MAX_TRIES = 10_000
+OBJECT_STARTS = ("task", "start_or_goal")
 
 
 class SamplingError(RuntimeError):
@@ -73,8 +78,10 @@ def _free(scene: Scene, x, y, radius, placed: dict[str, tuple[float, float, floa
     return all(math.hypot(x - px, y - py) >= radius + pr + CLEARANCE_M for px, py, pr in placed.values())
 
 
-def sample_episode(scene: Scene, seed: int) -> Episode:
+def sample_episode(scene: Scene, seed: int, object_starts: str = "task") -> Episode:
     """The episode of ``seed``: initial object poses and the goal. Deterministic, sim-agnostic."""
+    if object_starts not in OBJECT_STARTS:
+        raise ValueError(f"unknown object_starts {object_starts!r}; choose one of {', '.join(OBJECT_STARTS)}")
     rng = np.random.default_rng(seed)
     placed: dict[str, tuple[float, float, float]] = {}  # name -> (x, y, footprint radius)
     poses: dict[str, ObjectPose] = {}
@@ -121,7 +128,29 @@ def sample_episode(scene: Scene, seed: int) -> Episode:
                 raise SamplingError(f"task {scene.name!r}: no valid goal for {obj.name!r} after {MAX_TRIES} tries")
             row = [gx, gy, obj.half_height]
         goal_rows.append(row[: scene.goal_dim_per_target])
+    if object_starts == "start_or_goal":
+        _move_starts_into_goal_regions(scene, seed, poses, placed)
     return Episode(seed=seed, objects=poses, goal=np.array(goal_rows, dtype=np.float64))
+
+
+def _move_starts_into_goal_regions(scene: Scene, seed: int, poses: dict, placed: dict) -> None:
+    """``object_starts="start_or_goal"``: each movable object with a goal region moves, half the
+    time, to a free point of that region (its own generator, so the episode's other draws and its
+    goal stay those of ``"task"``; the goal was sampled for the original start)."""
+    rng = np.random.default_rng([seed, 2])
+    ee_xy = scene.robot.ee_start
+    for placement in scene.goal.placements:
+        obj = scene.object(placement.object)
+        if obj.fixed or placement.sample is None or rng.random() >= 0.5:
+            continue
+        others = {name: spot for name, spot in placed.items() if name != obj.name}
+        for _ in range(MAX_TRIES):
+            x, y = _draw_xy(rng, placement.sample)
+            clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + EE_CLEARANCE_M
+            if clear_of_ee and _free(scene, x, y, obj.footprint_radius, others):
+                placed[obj.name] = (x, y, obj.footprint_radius)
+                poses[obj.name] = ObjectPose((x, y, obj.half_height), poses[obj.name].quaternion_wxyz)
+                break
 
 
 def _sample_ee_goal(scene: Scene, rng: np.random.Generator) -> list[float]:

@@ -1,0 +1,82 @@
+"""Episode sampling's ``object_starts`` option: where exploration episodes may start their objects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sims
+from sims.sampling import sample_episode
+from sims.tasks import load_task
+
+SEEDS = range(200)
+
+
+def _inside(xy, sampler) -> bool:
+    lo, hi = np.array(sampler.uniform.low), np.array(sampler.uniform.high)
+    return bool(np.all(xy >= lo - 1e-9) and np.all(xy <= hi + 1e-9))
+
+
+def test_start_or_goal_moves_pusher_1s_puck_into_its_goal_region_half_the_time():
+    scene = load_task("pusher_1")
+    puck = scene.object("puck")
+    goal_region = scene.goal.placements[0].sample
+    moved = 0
+    for seed in SEEDS:
+        task = sample_episode(scene, seed)
+        ours = sample_episode(scene, seed, object_starts="start_or_goal")
+        assert np.array_equal(ours.goal, task.goal)  # the goal stays the task's
+        xy = np.array(ours.objects["puck"].position[:2])
+        if _inside(xy, goal_region):
+            moved += 1
+            assert not any(o.contains_xy(*xy, puck.footprint_radius) for o in scene.obstacles)
+        else:
+            assert ours.objects["puck"] == task.objects["puck"]
+            assert _inside(xy, puck.init)
+    assert 0.35 * len(SEEDS) < moved < 0.65 * len(SEEDS)
+
+
+def test_the_default_is_the_task_distribution_and_unknown_values_are_refused():
+    scene = load_task("push")
+    for seed in range(20):
+        a, b = sample_episode(scene, seed), sample_episode(scene, seed, object_starts="task")
+        assert a.objects == b.objects and np.array_equal(a.goal, b.goal)
+    with pytest.raises(ValueError, match="unknown object_starts"):
+        sample_episode(scene, 0, object_starts="anywhere")
+
+
+def test_the_goal_env_takes_object_starts_as_a_reset_option():
+    env = sims.make("pusher_1", sim="pybullet", obs_mode="state")
+    try:
+        region = env.scene.goal.placements[0].sample
+        starts = []
+        for seed in range(12):
+            env.reset(seed=seed, options={"object_starts": "start_or_goal"})
+            starts.append(_inside(env.object_position("puck")[:2], region))
+        assert any(starts) and not all(starts)
+    finally:
+        env.close()
+
+
+def test_a_runs_exploration_episodes_start_where_its_config_says():
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    from replan.config import ConfigError, build_config
+    from replan.train import explore_images
+
+    with pytest.raises(ConfigError, match="exploration_object_starts must be one of"):
+        build_config("replan", "pusher_1", "pybullet", 0, "smoke", overrides={"exploration_object_starts": "goal"})
+    envs = SyncVectorEnv([lambda: sims.make("pusher_1", sim="pybullet", image_size=32)],
+                         autoreset_mode=AutoresetMode.DISABLED)
+    try:
+        region = envs.envs[0].scene.goal.placements[0].sample
+        starts = {}
+        for mode in ("task", "start_or_goal"):
+            rng = np.random.default_rng(0)
+            starts[mode] = []
+            for seed in range(8):
+                explore_images(envs, [seed], 1, rng, mode)
+                starts[mode].append(_inside(np.array(envs.envs[0].episode.objects["puck"].position[:2]), region))
+        assert not any(starts["task"]) and any(starts["start_or_goal"])
+    finally:
+        envs.close()
