@@ -137,7 +137,8 @@ class REPlan(PursuesSubgoals, Method):
         if self.spec.n_objects and metrics["object_prototypes"] == 0:  # the known failure, said out loud
             warnings.warn(f"DRM found no object: {metrics['cells_on']:.1f} cells on per image, no appearance "
                           "cluster away from the robot; the object latent carries no object position (the "
-                          "background absorbed the objects: more exploration that moves them, or more DRM steps)",
+                          "background absorbed the objects: exploration that shows them in more places, e.g. "
+                          "exploration_object_starts: start_or_goal, or more DRM steps)",
                           stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
 

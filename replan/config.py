@@ -127,10 +127,11 @@ class RunConfig:
     sim_backend: str = "auto"
     budget: Budget = BUDGETS["smoke"]
     random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
-    # where objects start in the random-exploration episodes that train the representation:
-    # "task" (the task's start region) or "start_or_goal" (its start or its goal region, half the
-    # time each; sims/sampling.py), for tasks whose objects always start in one spot (pusher_1)
-    exploration_object_starts: str = "task"
+    # where objects start in the random-exploration episodes that train the representation (the
+    # paper does not say): "start_or_goal" moves each object, half the time, to a free point of its
+    # goal region (sims/sampling.py), so a puck that always starts in one spot (pusher_1) is seen
+    # elsewhere and DRM can tell it from the background; "task" keeps the task's start region
+    exploration_object_starts: str = "start_or_goal"
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
@@ -263,5 +264,6 @@ def config_from_dict(data: dict) -> RunConfig:
     base = RunConfig(budget=BUDGETS["smoke"])
     data = dict(data)
     data.setdefault("latent_scaling", "none")  # a run folder from before the option trained on the raw latent
+    data.setdefault("exploration_object_starts", "task")  # ... and explored from the task's object starts
     budget = Budget(**data.pop("budget"))
     return dataclasses.replace(_replace(base, data, ""), budget=budget)

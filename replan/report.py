@@ -22,6 +22,7 @@ COLUMNS = [
     ("seed", "eval", "seed", "{}"),
     ("budget", "eval", "budget", "{}"),
     ("latent", "config", "latent_scaling", "{}"),
+    ("exploration starts", "config", "exploration_object_starts", "{}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -83,6 +84,7 @@ def load_run(folder: str | Path) -> dict[str, dict]:
         diagnose["reward_parts"] = f"{diagnose['reward_l1_robot_part']:.2f}/{diagnose['reward_l1_object_part']:.2f}"
     config = yaml.safe_load((path / CONFIG).read_text()) if (path / CONFIG).is_file() else {}
     config.setdefault("latent_scaling", "none")  # run folders from before the option: the raw latent
+    config.setdefault("exploration_object_starts", "task")  # and before this one: the task's starts
     if config.get("method") not in DRM_STATE_LATENT_METHODS:
         config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)
     return {"eval": result, "diagnose": diagnose, "config": config}

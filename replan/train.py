@@ -1,6 +1,8 @@
 """The training run: Algorithm 1's stages over N environments at once, resumable, into a run folder.
 
-    exploration  random-policy episodes; their images train the representation
+    exploration  random-policy episodes; their images train the representation (objects start in
+                 their start or their goal region: ``exploration_object_starts``, a choice the
+                 paper leaves open)
     representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps
     epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
                  then ``method.train_epoch``; a checkpoint after every epoch
