@@ -39,6 +39,7 @@ from replan.planner import PlannerConfig
 from replan.rem import REMConfig
 from replan.td3 import TD3Config
 from sims.sampling import OBJECT_STARTS
+from sims.vector import SIM_BACKEND_CHOICES as SIM_BACKENDS
 
 if TYPE_CHECKING:
     from baselines.drgrl import DRGRLConfig
@@ -91,7 +92,6 @@ VAE_LATENT_DIMS = {"leap": 16}  # a method's own default vae.latent_dim (LEAP, R
 WITHOUT_CURIOSITY = ("replan-no-cm", "replan-no-rem-cm")  # curiosity_enabled is false and cannot be set true
 WITHOUT_ROBOT_BRANCH = ("dr-grl",)  # drm.robot_branch is false and cannot be set true (baselines/drgrl.py)
 LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
-SIM_BACKENDS = ("auto", "physx_cpu", "physx_cuda")  # RunConfig.sim_backend (= sims.vector.SIM_BACKEND_CHOICES)
 
 
 # baselines/leap.py, baselines/ris.py and baselines/drgrl.py hold the LEAP, RIS and DR-GRL methods,

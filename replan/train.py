@@ -10,8 +10,8 @@
 
 Collection is vectorised from the start (issue 6): ``num_envs`` copies of the task
 (``sims.make_vector``: worker processes on a CPU, one batched ManiSkill GPU simulation for SAPIEN
-on a GPU) and every method acts on a batch. A run killed at any point resumes from its last checkpoint with ``--resume`` and loses at
-most one epoch (or one representation chunk). The evaluation goal set depends only on the task
+on a GPU) and every method acts on a batch. A run killed at any point resumes from its last
+checkpoint with ``--resume`` and loses at most one epoch (or one representation chunk). The evaluation goal set depends only on the task
 and the seed (``evaluation_seeds``), so every method is compared on the same goals.
 """
 

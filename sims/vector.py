@@ -58,10 +58,11 @@ def make_vector(task: str | Scene, sim: str = "pybullet", num_envs: int = 1, obs
     scene = task if isinstance(task, Scene) else load_task(task)
     if sim == "sapien":
         backend = resolve_sim_backend(sim_backend)
-        if backend == "physx_cuda" or num_envs == 1:
-            if kwargs.get("render_sim") not in (None, "sapien"):
-                raise ValueError("hybrid mode (render_sim) runs one environment per process: use num_envs > 1 "
-                                 "with sim_backend='physx_cpu', or sims.make")
+        hybrid = kwargs.get("render_sim") not in (None, "sapien")
+        if hybrid and backend == "physx_cuda":
+            raise ValueError("hybrid mode (render_sim) copies each state between two simulators one "
+                             "environment at a time: use sim_backend='physx_cpu'")
+        if not hybrid and (backend == "physx_cuda" or num_envs == 1):
             kwargs.pop("render_sim", None)
             return SapienVectorEnv(scene, num_envs, obs_mode, sim_backend=backend, **kwargs)
         kwargs["sim_backend"] = backend

@@ -136,3 +136,18 @@ def test_gpu_batch_rows_are_independent_episodes():
             envs.envs[0].step(actions[0])
     finally:
         envs.close()
+
+
+def test_hybrid_mode_goes_through_ordinary_environments():
+    """Physics in SAPIEN, images from PyBullet: one environment per process, not the batch."""
+    envs = sims.make_vector("push", sim="sapien", num_envs=1, image_size=32, render_sim="pybullet",
+                            sim_backend="physx_cpu")
+    try:
+        assert not isinstance(envs, SapienVectorEnv)
+        assert envs.envs[0].render_sim == "pybullet"
+        obs, _ = envs.reset(seed=[0])
+        assert obs["observation"].shape == (1, 32, 32, 3)
+    finally:
+        envs.close()
+    with pytest.raises(ValueError, match="hybrid mode"):
+        sims.make_vector("push", sim="sapien", num_envs=2, render_sim="pybullet", sim_backend="physx_cuda")
