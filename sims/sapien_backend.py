@@ -283,7 +283,6 @@ class SapienScenes:
         self._state_dirty = False  # GPU: written rows not yet applied to the simulation
         self._targets_dirty = False  # GPU: drive targets not yet applied
         self._cache: dict = {}  # reads of the current state (cleared whenever it changes)
-        self.captures = 0  # camera captures so far (each renders every row)
 
     def segmentation_lookup(self, labels: dict[str, int]) -> np.ndarray:
         """SAPIEN per-scene ids -> our segmentation labels (identical in every row)."""
@@ -427,7 +426,6 @@ class SapienScenes:
     def _capture(self, rgb: bool, segmentation: bool) -> dict:
         self.env.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         self._sensor.capture()
-        self.captures += 1
         return self._sensor.get_obs(rgb=rgb, depth=False, position=False, segmentation=segmentation)
 
     def rgb(self) -> np.ndarray:
