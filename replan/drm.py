@@ -60,8 +60,9 @@ one; an earlier run, at commit 1b60c74 with the same DRM settings and seed: 0.67
 on ``pusher_1`` no cell turned on. Keeping the static background at its median start (not
 learned) did not change that on ``push`` in SAPIEN (tried on the quick budget: 0 cells on).
 With ``exploration_object_starts: start_or_goal`` DRM finds the puck in ``pusher_1`` in PyBullet
-but not in SAPIEN, where z^what's KL falls to 0-2.3 nats within 500 steps whatever ``sigma`` (0.1),
-warm-up lengths or box scale (``benchmarks/drm_discovery_probe.py``; README, "Training REPlan").
+but not in SAPIEN, where z^what's KL falls to 0-2.3 nats within 500 steps, also with ``sigma``
+0.1, with longer warm-ups or with larger boxes (one setting each; ``benchmarks/drm_discovery_probe.py``,
+README "Training REPlan").
 """
 
 from __future__ import annotations
