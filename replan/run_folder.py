@@ -8,6 +8,7 @@
       eval.json          the final evaluation on the fixed goal set
       figures/           learning curve, DRM decomposition, REM heatmap, subgoals
       eval.mp4           the first evaluation episode (camera | goal image)
+      train.lock         held (flock) by the process training the folder: a second one is refused
 
 Every file is written to a temporary name and renamed into place (atomic on POSIX), so an
 interrupted run leaves the previous version of each file, never half of one. ``metrics.jsonl``
@@ -29,6 +30,7 @@ from pathlib import Path
 from sims.vector import resolve_sim_backend
 
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
+LOCK = "train.lock"
 
 
 def default_run_folder(config) -> Path:
@@ -97,6 +99,10 @@ def provenance(task_file: Path, scene, seed: int, sim: str, sim_backend: str = "
     }
 
 
+class FolderBusy(RuntimeError):
+    """Another process holds the run folder's writer lock."""
+
+
 class RunFolder:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -105,6 +111,26 @@ class RunFolder:
 
     def exists(self) -> bool:
         return (self.path / CONFIG).is_file()
+
+    @contextmanager
+    def writer_lock(self):
+        """Hold ``train.lock`` (an advisory ``flock``) while training writes this folder: a second
+        ``train`` of the same folder (a resume started while the first still runs) is refused
+        instead of interleaving its writes. The kernel drops the lock when its process dies, so a
+        killed run never leaves a stale lock behind."""
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        with open(self.path / LOCK, "w") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise FolderBusy(f"another process is training {self.path} right now; wait for it to finish "
+                                 "or stop it, then resume with --resume") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(handle, fcntl.LOCK_UN)
 
     def has_checkpoint(self) -> bool:
         return (self.path / CHECKPOINT).is_file()

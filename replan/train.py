@@ -36,6 +36,7 @@ from replan.run_folder import (
     CONFIG,
     EVAL,
     PROVENANCE,
+    FolderBusy,
     RunFolder,
     atomic_path,
     provenance,
@@ -202,9 +203,17 @@ def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunCon
 
 
 def train(config: RunConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
-    torch.set_num_threads(1)
     folder = RunFolder(out)
     config = prepare_folder(folder, config, resume)
+    try:
+        with folder.writer_lock():  # one process writes a run folder at a time
+            return _train(folder, config, progress)
+    except FolderBusy as exc:
+        raise RunError(str(exc)) from None
+
+
+def _train(folder: RunFolder, config: RunConfig, progress: bool) -> dict:
+    torch.set_num_threads(1)
     scene = task_scene(config)
     spec = env_spec(scene, config)
     write_json(folder.path / PROVENANCE, provenance(resolve_task(config.task), scene, config.seed, config.sim,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 
 import pytest
@@ -10,6 +11,7 @@ import yaml
 import replan.train as train_module
 from replan.cli import main
 from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from replan.run_folder import RunFolder
 from replan.train import RunError, evaluation_seeds, train
 
 RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json", "eval.mp4",
@@ -159,6 +161,21 @@ def test_train_errors_are_one_line_and_exit_2(tmp_path, argv, message, capsys, m
     assert main([*argv, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_a_folder_being_trained_is_not_trained_by_a_second_process(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(config_to_yaml(build_config("replan", "push", "pybullet", 0, "smoke")))
+    with open(run / "train.lock", "w") as first_process:  # a training process holds the folder
+        fcntl.flock(first_process, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        argv = ["--task", "push", "--budget", "smoke", "--resume", "--out", str(run), "--no-progress"]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"another process is training {run}" in err and len(err.splitlines()) == 1
+        assert sorted(p.name for p in run.iterdir()) == ["config.yaml", "train.lock"]  # nothing written
+    with RunFolder(run).writer_lock():  # released with its holder: the resume is accepted now
+        pass
 
 
 def test_a_malformed_override_file_exits_2(tmp_path, capsys):
