@@ -127,10 +127,7 @@ class RunFolder:
             except BlockingIOError:
                 raise FolderBusy(f"another process is training {self.path} right now; wait for it to finish "
                                  "or stop it, then resume with --resume") from None
-            try:
-                yield
-            finally:
-                fcntl.flock(handle, fcntl.LOCK_UN)
+            yield  # closing the file releases the lock
 
     def has_checkpoint(self) -> bool:
         return (self.path / CHECKPOINT).is_file()
