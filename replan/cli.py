@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -313,6 +314,10 @@ def _positive_number(text: str) -> float:
     return value
 
 
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
+
+
 def cmd_sweep(args) -> int:
     import math
 
@@ -356,10 +361,17 @@ def cmd_sweep(args) -> int:
           f"{len(seeds)} seeds, {args.budget} budget) into {out}, up to {executor.capacity} at a time "
           f"({args.executor})", file=sys.stderr)
     options = sweep.Options(str(out), args.budget, args.num_envs, overrides, os.getcwd())
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the runs are stopped too
     try:
         failed = sweep.run_grid(runs, options, executor, progress=not args.no_progress,
                                 log=lambda line: tqdm.write(line, file=sys.stderr))
+    except (KeyboardInterrupt, SystemExit):
+        stopped = sweep.stop_runs()
+        print(f"[sweep] stopped, and with it {stopped} running run(s), each at its last checkpoint; "
+              "the same command resumes the grid", file=sys.stderr)
+        raise
     finally:
+        signal.signal(signal.SIGTERM, previous)
         executor.close()
     table, missing = sweep.write_tables(out, methods, tasks, sims, seeds, args.budget)
     print(table)

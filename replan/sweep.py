@@ -22,6 +22,9 @@ Choices:
   ``config.yaml`` but no ``eval.json`` resumes from its checkpoint (as in ``compare``). A failed run
   is retried once (resuming when it got as far as writing its config); after that it is reported
   and the grid goes on. A (task, sim) table lists the methods whose every seed finished.
+- Stopping the sweep (Ctrl-C, or SIGTERM to its process) stops the runs it started
+  (``stop_runs``: SIGTERM, which a run survives as a checkpoint at most one epoch old), so no run
+  trains on unseen; the same command resumes them. A Ray cluster's runs are Ray's to stop.
 """
 
 from __future__ import annotations
@@ -29,9 +32,11 @@ from __future__ import annotations
 import concurrent.futures
 import datetime
 import os
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -46,6 +51,9 @@ from replan.run_folder import CONFIG, EVAL, write_text
 SWEEP_MD, SWEEP_CSV, RUN_LOG = "sweep.md", "sweep.csv", "train.log"
 ATTEMPTS = 2  # the first try and one retry
 LOG_TAIL_LINES = 20
+_RUNNING: set[subprocess.Popen] = set()  # this process's run processes, for stop_runs
+_RUNNING_LOCK = threading.Lock()
+_STOPPING = threading.Event()  # set by stop_runs: a run process started after it is stopped at once
 
 
 @dataclass(frozen=True)
@@ -132,15 +140,40 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
                          f"{' '.join(command)}\n")
             stream.flush()
             try:
-                returncode = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT, cwd=options.cwd,
-                                            env={**os.environ, "PYTHONUNBUFFERED": "1"}).returncode
+                process = subprocess.Popen(command, stdout=stream, stderr=subprocess.STDOUT, cwd=options.cwd,
+                                           env={**os.environ, "PYTHONUNBUFFERED": "1"})
             except OSError as exc:  # the interpreter could not start at all
                 stream.write(f"could not start the run: {exc}\n")
                 returncode = -1
+            else:
+                with _RUNNING_LOCK:
+                    _RUNNING.add(process)
+                    if _STOPPING.is_set():
+                        process.terminate()
+                try:
+                    returncode = process.wait()
+                finally:
+                    with _RUNNING_LOCK:
+                        _RUNNING.discard(process)
+                if returncode == -signal.SIGTERM:
+                    stream.write("=== stopped (SIGTERM); the same sweep command resumes it\n")
     if returncode == 0 and not (folder / EVAL).is_file():
         returncode = -1  # exited cleanly without an evaluation: not finished
     wall = time.monotonic() - started
     return Attempt(run, attempt, returncode, str(log), "" if returncode == 0 else _tail(log), wall)
+
+
+def stop_runs() -> int:
+    """SIGTERM the run processes this process started that are still running and wait for them to
+    exit; returns how many there were."""
+    with _RUNNING_LOCK:
+        _STOPPING.set()
+        running = [p for p in _RUNNING if p.poll() is None]
+    for process in running:
+        process.terminate()
+    for process in running:
+        process.wait()
+    return len(running)
 
 
 # -- executors -----------------------------------------------------------------------------------
@@ -207,6 +240,7 @@ def run_grid(runs: list[Run], options: Options, executor, progress: bool = True,
     """Every unfinished run of the grid through ``executor``, each retried once on failure.
 
     Returns the runs that still failed after their retry (their last attempt)."""
+    _STOPPING.clear()
     todo = deque()
     for run in runs:
         if is_finished(options.out, run):

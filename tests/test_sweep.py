@@ -1,17 +1,24 @@
 """``replan-bench sweep``: a grid of real ``smoke`` runs with the local executor and with Ray (the
-same tables), finished runs kept, a failing run retried once and then reported, bad input refused."""
+same tables), finished runs kept, a failing run retried once and then reported, a stopped sweep
+stopping its runs, bad input refused."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 import yaml
 
 from replan.cli import main
+from replan.run_folder import FolderBusy, RunFolder
 
 GRID = ["--methods", "rig", "replan", "--tasks", "push", "--sims", "pybullet", "--seeds", "0", "--budget", "smoke",
         "--no-progress"]
@@ -100,6 +107,44 @@ def test_a_failing_run_is_retried_once_then_reported_and_the_grid_goes_on(local_
     assert "1 of 2 runs failed after a retry (push-pybullet/rig-s0); left out of the tables: push-pybullet/rig" in err
     assert (out / "push-pybullet" / "replan-s0" / "eval.json").is_file()  # the other run still finished
     assert [r["method"] for r in _table(out)] == ["replan"]
+
+
+def _being_trained(folder) -> bool:
+    try:
+        with RunFolder(folder).writer_lock():
+            return False
+    except FolderBusy:
+        return True
+
+
+@pytest.mark.slow
+def test_stopping_a_sweep_stops_the_run_it_started(tmp_path):
+    """SIGTERM to the sweep (as `kill` sends it): its running ``train`` stops too, instead of training
+    on unseen and holding its folder against the resume."""
+    long = tmp_path / "long.yaml"
+    long.write_text(yaml.safe_dump({"budget": {"representation_steps": 1_000_000}}))  # runs until stopped
+    out = tmp_path / "grid"
+    run = out / "push-pybullet" / "rig-s0"
+    sweep = subprocess.Popen([sys.executable, "-m", "replan.cli", "sweep", *GRID[:1], "rig", *GRID[3:],
+                              "--out", str(out), "--config", str(long)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (run / "train.lock").is_file() or not _being_trained(run):
+            assert sweep.poll() is None and time.monotonic() < deadline, "the run never started"
+            time.sleep(0.5)
+        sweep.send_signal(signal.SIGTERM)
+        assert sweep.wait(timeout=120) == 128 + signal.SIGTERM
+        assert not _being_trained(run)  # the run's process is gone: the same command can resume it
+        assert "stopped, and with it 1 running run(s)" in sweep.stderr.read()
+        assert "=== stopped (SIGTERM)" in (run / "train.log").read_text()
+    finally:
+        sweep.kill()
+        for cmdline in Path("/proc").glob("[0-9]*/cmdline"):  # the orphan, should this test fail
+            try:
+                if str(run).encode() in cmdline.read_bytes():
+                    os.kill(int(cmdline.parent.name), signal.SIGKILL)
+            except OSError:
+                pass
 
 
 @pytest.mark.parametrize("extra, message", [
