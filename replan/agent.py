@@ -18,7 +18,9 @@
   reward_l1_* and the run's drm/latent_scale_*), the raw latent's robot part was 5-20x its object
   part: the policy was paid mostly for keeping the arm at the goal image's pose and barely for
   moving the puck. One scalar per part keeps
-  distances within a part in the same order (Fig. 5's rank correlations do not change).
+  distances within a part in the same order (Fig. 5's rank correlations do not change). When DRM
+  found no object, the object part (cells that are off) keeps multiplier 1: scaling it to unit
+  distance would turn noise into half the reward.
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
 
 Choices where the paper is silent: the seen-state pool (manifold and generated goals) keeps the
@@ -126,17 +128,22 @@ class REPlan(PursuesSubgoals, Method):
         self._freeze()
         sample = images[self.rng.choice(len(images), size=min(len(images), APPEARANCE_SAMPLE), replace=False)]
         metrics = self.drm.fit_object_appearance(images_to_tensor(sample))
+        found_objects = not self.spec.n_objects or metrics["object_prototypes"] > 0
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            self.latent_scale = part_scales(self.pool, self._latent_parts(), self.rng)
+            # without an object found, the object part is the z^where of cells that are off: not
+            # scaled up into the reward (multiplier 1)
+            parts = self._latent_parts() if found_objects else self._latent_parts()[:1]
+            self.latent_scale = part_scales(self.pool, parts, self.rng)
             self.pool = self.pool * self.latent_scale
             metrics.update({f"latent_scale_{name}": float(self.latent_scale[part][0])
                             for name, part in zip(["robot", *[f"object{i}" for i in range(self.spec.n_objects)]],
                                                   self._latent_parts())})
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
-        if self.spec.n_objects and metrics["object_prototypes"] == 0:  # the known failure, said out loud
+        if not found_objects:  # the known failure, said out loud
             warnings.warn(f"DRM found no object: {metrics['cells_on']:.1f} cells on per image, no appearance "
-                          "cluster away from the robot; the object latent carries no object position (the "
+                          "cluster away from the robot; the object latent carries no object position and is "
+                          "left unscaled (the "
                           "background absorbed the objects: exploration that shows them in more places, e.g. "
                           "exploration_object_starts: start_or_goal, or more DRM steps)",
                           stacklevel=2)

@@ -105,6 +105,7 @@ class DRMConfig:
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
+    bg_static_learned: bool = True  # False: the static image stays at the exploration images' median
     what_clusters: int = 4  # k-means clusters of z^what that tell object cells from robot-link cells
     object_max_near_robot: float = 0.25  # an object cluster's cells lie mostly away from the robot mask
     lr_fg: float = 1e-3
@@ -206,7 +207,8 @@ class DRM(nn.Module):
         # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
         # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
         self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
-        self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size)) if c.bg_static else None
+        self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size),
+                                      requires_grad=c.bg_static_learned) if c.bg_static else None
         if c.robot_branch:  # kept here, between the other branches: the default draws the same initial weights
             self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
             self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)

@@ -207,6 +207,19 @@ def test_drm_mixture_masks_partition_every_pixel_and_the_loss_is_finite():
     assert all(np.isfinite(v) for v in losses.values()), losses
 
 
+
+@pytest.mark.parametrize("learned", [True, False])
+def test_static_background_starts_at_the_median_and_is_learned_only_when_asked(learned):
+    from replan.drm import DRM, DRMConfig, train_drm
+
+    torch.manual_seed(0)
+    drm = DRM(DRMConfig(image_size=32, cell_px=16, glimpse_px=8, bg_static_learned=learned))
+    images = np.random.default_rng(0).integers(0, 256, size=(9, 32, 32, 3), dtype=np.uint8)  # odd: one median
+    train_drm(drm, drm.optimizers(), images, 1, 4, np.random.default_rng(0))  # the median, then one step
+    median = torch.as_tensor(np.median(images, axis=0) / 255.0, dtype=torch.float32).permute(2, 0, 1).clamp(0.02, 0.98)
+    start = torch.log(median / (1 - median))[None]
+    moved = (drm.bg_static.detach() - start).abs().max()
+    assert (moved > 1e-4) if learned else (moved < 1e-6), float(moved)
 def test_projection_onto_seen_latents_picks_the_nearest():
     from replan.planner import nearest
 
@@ -296,6 +309,8 @@ def test_replan_warns_when_drm_found_no_object():
     with pytest.warns(UserWarning, match="DRM found no object"):
         health = method.finish_representation(images)
     assert health["drm/object_prototypes"] == 0 and health["drm/cells_on"] == 0
+    assert health["drm/latent_scale_object0"] == 1.0  # the off cells' z^where is not amplified
+    assert health["drm/latent_scale_robot"] != 1.0  # the robot part still is scaled
 
 
 def test_reward_composition_splits_the_l1_distance_into_robot_and_object_parts():
