@@ -30,7 +30,8 @@ Choices where the paper is silent (each a field of DRMConfig):
   * the background is a learned full-resolution static image (``bg_static``, started at the
     per-pixel median of the training images: the table and obstacles under a fixed camera) plus
     a 2-D latent decoded at 4x4 (``bg_decode_px``): it cannot follow the robot or the puck. The
-    stock SPACE-style 16x16 background absorbed the robot (robot IoU 0.06);
+    stock SPACE-style 16x16 background absorbed the robot (robot IoU 0.06). ``bg_static_learned``
+    False keeps the static image at the median (it then cannot learn a puck that rarely moves);
   * the scale head starts at the scale prior (otherwise its KL, ~6,000 nats, swamps the first
     steps and z^what collapses);
   * for ``alpha_warmup_steps`` every glimpse is opaque over its box and for
@@ -62,7 +63,10 @@ learned) did not change that on ``push`` in SAPIEN (tried on the quick budget: 0
 With ``exploration_object_starts: start_or_goal`` DRM finds the puck in ``pusher_1`` in PyBullet
 but not in SAPIEN, where z^what's KL falls to 0-2.3 nats within 500 steps, also with ``sigma``
 0.1, with longer warm-ups or with larger boxes (one setting each; ``benchmarks/drm_discovery_probe.py``,
-README "Training REPlan").
+README "Training REPlan"), and also with the static background frozen at its median (the
+background does not draw the puck there: the puck is left unexplained) or an 8 x 8 grid. In the
+warm-ups the 4 x 4 grid's boxes cover 0-5 % of the puck's pixels in both simulators, so whether
+a glimpse learns the puck before the cells must pay for themselves is left to chance.
 """
 
 from __future__ import annotations
