@@ -143,8 +143,8 @@ class REPlan(PursuesSubgoals, Method):
         if not found_objects:  # the known failure, said out loud
             warnings.warn(f"DRM found no object: {metrics['cells_on']:.1f} cells on per image, no appearance "
                           "cluster away from the robot; the object latent carries no object position and is "
-                          "left unscaled (the "
-                          "background absorbed the objects: exploration that shows them in more places, e.g. "
+                          "left unscaled (the background absorbed the objects, or no glimpse learned to "
+                          "draw them: exploration that shows them in more places, e.g. "
                           "exploration_object_starts: start_or_goal, or more DRM steps)",
                           stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
