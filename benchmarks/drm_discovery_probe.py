@@ -7,8 +7,9 @@ line: cells on per image (z^pres > 0.5, ``decomposition_health``), the z^what KL
 batch (summed over cells weighted by their z^pres, as in the loss: near 0 when no cell is present
 or the glimpses' appearance code has collapsed), how much of the red pixels (R - G > 0.3: the
 pucks of ``push`` and ``pusher_1``; a colour rule, not a label) the object and robot masks cover
-on 128 held-out exploration frames, and on how many of them the background itself is red (it
-has drawn the puck). ``--set`` values are YAML (``bg_static_learned=false``). ``replan-bench diagnose`` scores a real
+on 128 held-out exploration frames, and at how much of them the background itself is red (it
+has drawn the puck). ``--set`` values are YAML (``bg_static_learned=false``).
+``replan-bench diagnose`` scores a real
 run's masks against the simulator's segmentation; this is the quick look in between.
 
     .venv/bin/python benchmarks/drm_discovery_probe.py runs/X/exploration.npz --sigma 0.1 \

@@ -131,8 +131,6 @@ class REPlan(PursuesSubgoals, Method):
         found_objects = not self.spec.n_objects or metrics["object_prototypes"] > 0
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            # without an object found, the object part is the z^where of cells that are off: not
-            # scaled up into the reward (multiplier 1)
             parts = self._latent_parts() if found_objects else self._latent_parts()[:1]
             self.latent_scale = part_scales(self.pool, parts, self.rng)
             self.pool = self.pool * self.latent_scale
