@@ -9,6 +9,14 @@ or the glimpses' appearance code has collapsed), how much of the red pixels (R -
 pucks of ``push`` and ``pusher_1``; a colour rule, not a label) the object and robot masks cover
 on 128 held-out exploration frames, and at how much of them the background itself is red (it
 has drawn the puck). ``--set`` values are YAML (``bg_static_learned=false``).
+
+``--per-cell`` adds, per (frame, cell) of the held-out frames, the z^what KL of the cell's glimpse
+(its posterior means and spreads, every cell counted whether present or not) split by what lies in
+the cell's box: robot pixels that the robot mask (> 0.5) misses, and red pixels. Robot pixels are
+told without labels, as the pixels more than 0.1 (summed over channels) off the exploration
+images' median that are not red: in ``pusher_1``'s PyBullet images this finds the ground-truth
+robot mask exactly (recall 1.0000, precision 1.0), as nothing but the robot and the puck ever
+moves there; in SAPIEN's it is the same rule.
 ``replan-bench diagnose`` scores a real
 run's masks against the simulator's segmentation; this is the quick look in between.
 
@@ -27,7 +35,9 @@ import time
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 import yaml
+from torch.distributions import Normal, kl_divergence
 
 from replan.drm import DRM, DRMConfig, decomposition_health, images_to_tensor, train_drm
 
@@ -41,6 +51,8 @@ def main() -> None:
     parser.add_argument("--tag", default="probe")
     parser.add_argument("--train-mode", action="store_true",
                         help="measure as training sees it: the warm-ups on (every cell present, every box opaque)")
+    parser.add_argument("--per-cell", action="store_true",
+                        help="also split the glimpses' z^what KL by what their boxes hold (missed robot pixels, red pixels)")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="DRMConfig overrides")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -53,6 +65,8 @@ def main() -> None:
     drm = DRM(dataclasses.replace(defaults, sigma=args.sigma, **overrides))
     optimizers = drm.optimizers()
     red = (held_out[:, 0] - held_out[:, 1] > 0.3)[:, None]
+    median = images_to_tensor(np.median(images[::4], axis=0, keepdims=True).astype(np.uint8))
+    robot = ((held_out - median).abs().sum(1, keepdim=True) > 0.1) & ~red
     start, done = time.time(), 0
     while done < args.steps:
         metrics = train_drm(drm, optimizers, images, args.every, 16, rng)
@@ -68,7 +82,31 @@ def main() -> None:
             "red_drawn_by_bg": round(float((out.rgb_bg[:, :1] - out.rgb_bg[:, 1:2] > 0.3)[red].float().mean()), 3),
             "loss": round(metrics["drm/loss"], 1), "kl_what": round(metrics["drm/kl_what"], 1),
             "kl_where": round(metrics["drm/kl_where"], 1),
+            **(glimpse_kl_by_content(drm, held_out, robot, out.mask_robot, red) if args.per_cell else {}),
         }), flush=True)
+
+
+@torch.no_grad()
+def glimpse_kl_by_content(drm: DRM, images: torch.Tensor, robot: torch.Tensor, mask_robot: torch.Tensor,
+                          red: torch.Tensor) -> dict:
+    """Mean z^what KL per (frame, cell), for the cells whose box holds missed robot / red pixels
+    and for the others, the share of cells that hold them, and the share of robot pixels missed."""
+    missed_robot = robot & (mask_robot < 0.5)
+    B, N, g = images.shape[0], drm.n_cells, drm.config.glimpse_px
+    where_params = drm.head_where(drm.obj_encoder(images)).flatten(2).transpose(1, 2)
+    where = drm._where(where_params[..., :4])
+    mu, std = drm.glimpse_encoder(drm._glimpses(images, where))
+    kl = kl_divergence(Normal(mu, std), Normal(0.0, 1.0)).sum(-1).view(B, N)
+    grid_back = F.affine_grid(drm._theta_inverse(where.reshape(B * N, 4)), (B * N, 1, *images.shape[2:]),
+                              align_corners=False)
+    box = F.grid_sample(torch.ones(B * N, 1, g, g), grid_back, align_corners=False).view(B, N, *images.shape[2:]) > 0.5
+    result = {"robot_missed": round(float(missed_robot.sum() / robot.sum().clamp(min=1)), 3)}
+    for name, pixels in (("missed_robot", missed_robot), ("red", red)):
+        holds = (box & pixels).flatten(2).any(-1)
+        result[f"cells_with_{name}"] = round(float(holds.float().mean()), 3)
+        result[f"kl_what_cell_{name}"] = round(float(kl[holds].mean()), 2) if holds.any() else None
+        result[f"kl_what_cell_no_{name}"] = round(float(kl[~holds].mean()), 2)
+    return result
 
 
 if __name__ == "__main__":

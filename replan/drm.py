@@ -66,7 +66,9 @@ but not in SAPIEN, where z^what's KL falls to 0-2.3 nats within 500 steps, also 
 README "Training REPlan"), and also with the static background frozen at its median (the
 background does not draw the puck there: the puck is left unexplained) or an 8 x 8 grid. In the
 warm-ups the 4 x 4 grid's boxes cover 0-5 % of the puck's pixels in both simulators, so whether
-a glimpse learns the puck before the cells must pay for themselves is left to chance.
+a glimpse learns the puck before the cells must pay for themselves is left to chance; what keeps
+PyBullet's glimpse code alive in the warm-up is the part of the arm its robot branch misses
+(40-59 % of the arm's pixels, against 9-11 % in SAPIEN).
 """
 
 from __future__ import annotations
