@@ -314,7 +314,11 @@ def _positive_number(text: str) -> float:
     return value
 
 
+_SIGTERM_EXIT: list[int] = []  # the exit status a SIGTERM asked for (Ray's wait turns it into SystemExit(1))
+
+
 def _exit_on_sigterm(signum, frame):
+    _SIGTERM_EXIT.append(128 + signum)
     raise SystemExit(128 + signum)
 
 
@@ -361,14 +365,17 @@ def cmd_sweep(args) -> int:
           f"{len(seeds)} seeds, {args.budget} budget) into {out}, up to {executor.capacity} at a time "
           f"({args.executor})", file=sys.stderr)
     options = sweep.Options(str(out), args.budget, args.num_envs, overrides, os.getcwd())
+    _SIGTERM_EXIT.clear()
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the runs are stopped too
     try:
         failed = sweep.run_grid(runs, options, executor, progress=not args.no_progress,
                                 log=lambda line: tqdm.write(line, file=sys.stderr))
     except (KeyboardInterrupt, SystemExit):
-        stopped = sweep.stop_runs()
+        stopped = executor.stop()
         print(f"[sweep] stopped, and with it {stopped} running run(s), each at its last checkpoint; "
               "the same command resumes the grid", file=sys.stderr)
+        if _SIGTERM_EXIT:
+            raise SystemExit(_SIGTERM_EXIT[-1]) from None
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)

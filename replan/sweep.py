@@ -24,7 +24,9 @@ Choices:
   and the grid goes on. A (task, sim) table lists the methods whose every seed finished.
 - Stopping the sweep (Ctrl-C, or SIGTERM to its process) stops the runs it started
   (``stop_runs``: SIGTERM, which a run survives as a checkpoint at most one epoch old), so no run
-  trains on unseen; the same command resumes them. A Ray cluster's runs are Ray's to stop.
+  trains on unseen; the same command resumes them. With Ray the sweep cancels its tasks
+  (``ray.cancel``), which raises ``KeyboardInterrupt`` in the task, and ``execute`` then stops its
+  run the same way, on whichever node it runs.
 """
 
 from __future__ import annotations
@@ -151,7 +153,12 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
                     if _STOPPING.is_set():
                         process.terminate()
                 try:
-                    returncode = process.wait()
+                    returncode = _wait_interruptibly(process)
+                except KeyboardInterrupt:  # a Ray task cancelled by its sweep: stop the run with it
+                    process.terminate()
+                    process.wait()
+                    stream.write("=== stopped (SIGTERM); the same sweep command resumes it\n")
+                    raise
                 finally:
                     with _RUNNING_LOCK:
                         _RUNNING.discard(process)
@@ -161,6 +168,16 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
         returncode = -1  # exited cleanly without an evaluation: not finished
     wall = time.monotonic() - started
     return Attempt(run, attempt, returncode, str(log), "" if returncode == 0 else _tail(log), wall)
+
+
+def _wait_interruptibly(process: subprocess.Popen) -> int:
+    """``process.wait()`` in one-second slices: Ray's cancellation raises ``KeyboardInterrupt`` in
+    the task between two Python instructions, which a single blocking wait would never reach."""
+    while True:
+        try:
+            return process.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def stop_runs() -> int:
@@ -194,6 +211,10 @@ class LocalExecutor:
     def result(self, handle) -> Attempt:
         return handle.result()
 
+    def stop(self) -> int:
+        """Stop the runs in flight (``stop_runs``); returns how many there were."""
+        return stop_runs()
+
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
@@ -219,16 +240,32 @@ class RayExecutor:
                 fits.append(int(resources.get("GPU", 0) // gpus_per_run))
             workers = min(fits) if fits else 1
         self.capacity = max(1, workers)
+        self._in_flight: set = set()
 
     def submit(self, run: Run, options: Options, attempt: int):
-        return self._remote.remote(run, options, attempt)
+        handle = self._remote.remote(run, options, attempt)
+        self._in_flight.add(handle)
+        return handle
 
     def wait(self, handles, timeout: float) -> list:
         done, _ = self._ray.wait(list(handles), num_returns=1, timeout=timeout)
         return done
 
     def result(self, handle) -> Attempt:
+        self._in_flight.discard(handle)
         return self._ray.get(handle)
+
+    def stop(self, timeout: float = 120.0) -> int:
+        """Cancel the tasks in flight (each stops its run, see ``execute``) and wait up to ``timeout``
+        seconds for them to end; returns how many were running."""
+        handles = list(self._in_flight)
+        finished, _ = self._ray.wait(handles, num_returns=len(handles), timeout=0) if handles else ([], [])
+        for handle in handles:
+            self._ray.cancel(handle)
+        if handles:
+            self._ray.wait(handles, num_returns=len(handles), timeout=timeout)
+        self._in_flight.clear()
+        return len(handles) - len(finished)
 
     def close(self) -> None:
         if self._started_here:

@@ -118,15 +118,17 @@ def _being_trained(folder) -> bool:
 
 
 @pytest.mark.slow
-def test_stopping_a_sweep_stops_the_run_it_started(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor):
     """SIGTERM to the sweep (as `kill` sends it): its running ``train`` stops too, instead of training
-    on unseen and holding its folder against the resume."""
+    on unseen and holding its folder against the resume; with Ray, through the cancelled task."""
     long = tmp_path / "long.yaml"
     long.write_text(yaml.safe_dump({"budget": {"representation_steps": 1_000_000}}))  # runs until stopped
     out = tmp_path / "grid"
     run = out / "push-pybullet" / "rig-s0"
     sweep = subprocess.Popen([sys.executable, "-m", "replan.cli", "sweep", *GRID[:1], "rig", *GRID[3:],
-                              "--out", str(out), "--config", str(long)], stderr=subprocess.PIPE, text=True)
+                              "--out", str(out), "--config", str(long), "--executor", executor],
+                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
         while not (run / "train.lock").is_file() or not _being_trained(run):
