@@ -53,6 +53,7 @@ from replan.run_folder import CONFIG, EVAL, write_text
 SWEEP_MD, SWEEP_CSV, RUN_LOG = "sweep.md", "sweep.csv", "train.log"
 ATTEMPTS = 2  # the first try and one retry
 LOG_TAIL_LINES = 20
+STOPPED_LINE = "=== stopped (SIGTERM); the same sweep command resumes it\n"  # in train.log
 _RUNNING: set[subprocess.Popen] = set()  # this process's run processes, for stop_runs
 _RUNNING_LOCK = threading.Lock()
 _STOPPING = threading.Event()  # set by stop_runs: a run process started after it is stopped at once
@@ -157,13 +158,13 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
                 except KeyboardInterrupt:  # a Ray task cancelled by its sweep: stop the run with it
                     process.terminate()
                     process.wait()
-                    stream.write("=== stopped (SIGTERM); the same sweep command resumes it\n")
+                    stream.write(STOPPED_LINE)
                     raise
                 finally:
                     with _RUNNING_LOCK:
                         _RUNNING.discard(process)
                 if returncode == -signal.SIGTERM:
-                    stream.write("=== stopped (SIGTERM); the same sweep command resumes it\n")
+                    stream.write(STOPPED_LINE)
     if returncode == 0 and not (folder / EVAL).is_file():
         returncode = -1  # exited cleanly without an evaluation: not finished
     wall = time.monotonic() - started
