@@ -15,7 +15,7 @@ has drawn the puck). ``--set`` values are YAML (``bg_static_learned=false``).
 the cell's box: robot pixels that the robot mask (> 0.5) misses, and red pixels. Robot pixels are
 told without labels, as the pixels more than 0.1 (summed over channels) off the exploration
 images' median that are not red: in ``pusher_1``'s PyBullet images this finds the ground-truth
-robot mask exactly (recall 1.0000, precision 1.0), as nothing but the robot and the puck ever
+robot mask (recall 0.99998, precision 1.0), as nothing but the robot and the puck ever
 moves there; in SAPIEN's it is the same rule.
 ``replan-bench diagnose`` scores a real
 run's masks against the simulator's segmentation; this is the quick look in between.
