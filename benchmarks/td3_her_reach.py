@@ -3,6 +3,18 @@
     .venv/bin/pip install -e ".[bench]"          # SB3 is a benchmark-only dependency
     .venv/bin/python benchmarks/td3_her_reach.py  # 3 seeds x 80 episodes per method, ~8 min on 1 core
 
+With ``--task`` (and ``--sim``) the same trainer runs on another task from ground-truth state: an
+upper bound for the image-based methods, which see only pixels. ``--quick-budget`` then gives it
+the ``quick`` budget's reinforcement-learning part (read from ``replan.config.BUDGETS``: 150
+epochs of 2 episodes, the first 3 epochs random, 200 gradient steps per epoch, i.e. 100 per
+episode, an evaluation every 25 epochs) and its 10 evaluation goals of seed 0 (reset with
+``replan.train.evaluation_seeds(0, 10)``, as ``replan.train.evaluate`` does), so its numbers sit
+beside the README's "Results" rows. Unlike those runs it gets the task's sparse reward from the
+true object positions, no exploration or representation stage, and HER's ``future`` goals only
+(k = 4, as below; the runs' generated goals are latents):
+
+    .venv/bin/python benchmarks/td3_her_reach.py --task pusher_1 --quick-budget --methods ours --seeds 0
+
 Both methods train, one after the other in one run, on the same env (PyBullet ``reach``, 50-step
 episodes that truncate, never terminate) with the same budget and the same hyperparameters where
 SB3 has them (REFERENCES.md, "TD3 + HER"):
@@ -46,10 +58,11 @@ import torch
 from tqdm import tqdm
 
 import sims
+from replan.config import BUDGETS
 from replan.her import HERConfig, HERReplayBuffer
 from replan.td3 import TD3, TD3Config
+from replan.train import evaluation_seeds
 
-TASK, SIM = "reach", "pybullet"
 EVAL_SEED_BASE = 1_000_000  # evaluation episode seeds; training resets draw from the env's own rng
 HIDDEN = (256, 256)
 LEARNING_RATE = 3e-4
@@ -59,27 +72,34 @@ N_SAMPLED_GOAL = 4
 METHODS = ("ours", "sb3")
 
 
-def make_env():
-    return sims.make(TASK, sim=SIM, obs_mode="state")
+def make_env(args):
+    return sims.make(args.task, sim=args.sim, obs_mode="state")
 
 
-def evaluate(policy, eval_env, episode_seeds) -> float:
-    """Success rate of ``policy(obs_dict) -> action`` over the fixed evaluation episodes."""
-    successes = []
-    for episode_seed in episode_seeds:
-        obs, info = eval_env.reset(options={"episode_seed": int(episode_seed)})
+def evaluate(policy, eval_env, eval_seeds) -> tuple[float, float]:
+    """Success rate and mean final object-goal distance (m) of ``policy(obs_dict) -> action`` over the
+    fixed evaluation episodes: ``("episode_seed", seeds)`` picks episodes by their own seeds,
+    ``("reset_seed", seeds)`` resets with ``seed=`` as ``replan.train.evaluate`` does."""
+    kind, seeds = eval_seeds
+    successes, distances = [], []
+    for seed in seeds:
+        if kind == "reset_seed":
+            obs, info = eval_env.reset(seed=int(seed))
+        else:
+            obs, info = eval_env.reset(options={"episode_seed": int(seed)})
         terminated = truncated = False
         while not (terminated or truncated):
             obs, _, terminated, truncated, info = eval_env.step(policy(obs))
         successes.append(bool(info["is_success"]))
-    return float(np.mean(successes))
+        distances.append(float(info["object_goal_distance"]))
+    return float(np.mean(successes)), float(np.mean(distances))
 
 
 # -- ours ---------------------------------------------------------------------------------------
 def train_ours(seed: int, args, eval_seeds, progress: tqdm) -> dict:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    env, eval_env = make_env(), make_env()
+    env, eval_env = make_env(args), make_env(args)
     horizon = env.unwrapped.scene.horizon
     space = env.observation_space
     obs_dim, goal_dim = space["observation"].shape[0], space["desired_goal"].shape[0]
@@ -101,9 +121,10 @@ def train_ours(seed: int, args, eval_seeds, progress: tqdm) -> dict:
     def record(episodes_done: int):
         nonlocal eval_seconds
         t0 = time.perf_counter()
-        success = evaluate(policy, eval_env, eval_seeds)
+        success, distance = evaluate(policy, eval_env, eval_seeds)
         eval_seconds += time.perf_counter() - t0
-        curve.append({"episodes": episodes_done, "env_steps": episodes_done * horizon, "success": success})
+        curve.append({"episodes": episodes_done, "env_steps": episodes_done * horizon, "success": success,
+                      "final_distance": distance})
         progress.set_postfix(method="ours", seed=seed, success=f"{success:.2f}")
 
     record(0)
@@ -126,10 +147,10 @@ def train_ours(seed: int, args, eval_seeds, progress: tqdm) -> dict:
             obs, _, terminated, truncated, _ = env.step(action)
             ep_obs[t + 1], ep_achieved[t + 1] = obs["observation"], obs["achieved_goal"]
             if terminated or (truncated and t != horizon - 1):
-                raise RuntimeError(f"{TASK} ended at step {t + 1}, not at its horizon {horizon}")
+                raise RuntimeError(f"{args.task} ended at step {t + 1}, not at its horizon {horizon}")
         buffer.add_episode(ep_obs, ep_achieved, ep_goal, ep_action)
         if episode >= args.warmup_episodes:
-            for _ in range(horizon):
+            for _ in range(args.updates_per_episode or horizon):
                 agent.train(buffer.sample(BATCH_SIZE, reward_fn, rng))
         train_seconds += time.perf_counter() - t0
         progress.update(horizon)
@@ -153,18 +174,19 @@ def train_sb3(seed: int, args, eval_seeds, progress: tqdm) -> dict:
     # ReplanGoalEnv is already what SB3 needs: a Dict(observation, achieved_goal, desired_goal) of
     # float32 Boxes, a vectorised compute_reward(achieved, desired, infos) that ignores infos, and
     # truncation at the horizon (DummyVecEnv turns it into TimeLimit.truncated, so HER bootstraps).
-    train_env = make_env()
+    train_env = make_env(args)
     horizon = train_env.unwrapped.scene.horizon
     vec_env = DummyVecEnv([lambda: Monitor(train_env)])
     if args.sb3_normalize == "vecnormalize":
         vec_env = VecNormalize(vec_env, norm_obs=True, norm_reward=False, clip_obs=5.0, gamma=0.99)
-    eval_env = make_env()
+    eval_env = make_env(args)
     action_dim = train_env.action_space.shape[0]
     model = SB3TD3(
         "MultiInputPolicy", vec_env,
         learning_rate=LEARNING_RATE, buffer_size=args.episodes * horizon + 1,
         learning_starts=args.warmup_episodes * horizon, batch_size=BATCH_SIZE, tau=0.005, gamma=0.99,
-        train_freq=1, gradient_steps=1,
+        train_freq=(1, "episode") if args.updates_per_episode else 1,
+        gradient_steps=args.updates_per_episode or 1,
         action_noise=NormalActionNoise(np.zeros(action_dim), EXPLORATION_NOISE * np.ones(action_dim)),
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={"n_sampled_goal": N_SAMPLED_GOAL, "goal_selection_strategy": "future"},
@@ -181,9 +203,10 @@ def train_sb3(seed: int, args, eval_seeds, progress: tqdm) -> dict:
 
     def record(episodes_done: int):
         t0 = time.perf_counter()
-        success = evaluate(policy, eval_env, eval_seeds)
+        success, distance = evaluate(policy, eval_env, eval_seeds)
         timing["eval"] += time.perf_counter() - t0
-        curve.append({"episodes": episodes_done, "env_steps": episodes_done * horizon, "success": success})
+        curve.append({"episodes": episodes_done, "env_steps": episodes_done * horizon, "success": success,
+                      "final_distance": distance})
         progress.set_postfix(method="sb3", seed=seed, success=f"{success:.2f}")
 
     class EvalCallback(BaseCallback):
@@ -243,6 +266,7 @@ def summarise(runs: dict) -> dict:
             "seeds": len(finals),
             "final_success_mean": float(np.mean(finals)), "final_success_std": float(np.std(finals)),
             "final_success_per_seed": finals,
+            "final_distance_mean": float(np.mean([run["curve"][-1]["final_distance"] for run in per_seed.values()])),
             "env_steps": per_seed[next(iter(per_seed))]["curve"][-1]["env_steps"],
             "train_seconds_mean": float(np.mean([run["train_seconds"] for run in per_seed.values()])),
             "train_seconds_total": float(np.sum([run["train_seconds"] for run in per_seed.values()])),
@@ -271,7 +295,7 @@ def write_atomically(path: Path, write) -> None:
         raise
 
 
-def plot(runs: dict, path: Path, eval_episodes: int) -> None:
+def plot(runs: dict, path: Path, eval_episodes: int, task: str, sim: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -292,7 +316,7 @@ def plot(runs: dict, path: Path, eval_episodes: int) -> None:
     ax.set_xlabel("env steps")
     ax.set_ylabel(f"success rate ({eval_episodes} fixed eval episodes)")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"TD3 + HER on {TASK} ({SIM}, state); line: mean, band: min-max over seeds", fontsize=10)
+    ax.set_title(f"TD3 + HER on {task} ({sim}, state); line: mean, band: min-max over seeds", fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     write_atomically(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
@@ -301,17 +325,41 @@ def plot(runs: dict, path: Path, eval_episodes: int) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=80, help="training episodes per run (50 env steps each)")
+    parser.add_argument("--task", default="reach", help="task name or YAML path (default reach)")
+    parser.add_argument("--sim", default="pybullet", choices=sims.SIMULATORS)
+    parser.add_argument("--episodes", type=int, default=80, help="training episodes per run (one horizon each)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-every", type=int, default=10, help="episodes between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=20, help="fixed, seeded evaluation episodes")
     parser.add_argument("--warmup-episodes", type=int, default=10, help="random-action episodes before updates")
+    parser.add_argument("--updates-per-episode", type=int, default=None,
+                        help="gradient steps after each episode (default: one per env step)")
+    parser.add_argument("--quick-budget", action="store_true",
+                        help="the quick budget's RL part and goals (replan.config.BUDGETS['quick']: "
+                             "300 episodes, 6 random, 100 updates each, 10 goals every 50)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--sb3-normalize", choices=("vecnormalize", "none"), default="vecnormalize")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/td3_her_reach"))
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default benchmarks/results/td3_her_reach, or td3_her_<task>_<sim>_state for another task")
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.eval_every < 1 or args.eval_episodes < 1 or args.warmup_episodes < 0:
-        parser.error("--episodes, --eval-every and --eval-episodes must be >= 1, --warmup-episodes >= 0")
+    if args.quick_budget:
+        quick = BUDGETS["quick"]
+        per_epoch = quick.episodes_per_epoch
+        args.episodes, args.warmup_episodes = quick.epochs * per_epoch, quick.random_epochs * per_epoch
+        args.updates_per_episode = quick.policy_updates_per_epoch // per_epoch
+        args.eval_every, args.eval_episodes = quick.eval_every * per_epoch, quick.eval_goals
+    if args.out is None:
+        name = "td3_her_reach" if (args.task, args.sim) == ("reach", "pybullet") else \
+            f"td3_her_{Path(args.task).stem}_{args.sim}_state"
+        args.out = Path("benchmarks/results") / name
+    try:
+        horizon = make_env(args).unwrapped.scene.horizon
+    except ValueError as error:  # an unknown task, a malformed YAML
+        parser.error(str(error))
+    if args.episodes < 1 or args.eval_every < 1 or args.eval_episodes < 1 or args.warmup_episodes < 0 \
+            or (args.updates_per_episode is not None and args.updates_per_episode < 1):
+        parser.error("--episodes, --eval-every, --eval-episodes and --updates-per-episode must be >= 1, "
+                     "--warmup-episodes >= 0")
     if "sb3" in args.methods:
         try:
             import stable_baselines3  # noqa: F401
@@ -320,11 +368,13 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    horizon = make_env().unwrapped.scene.horizon
-    eval_seeds = [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]
-    config = {"task": TASK, "sim": SIM, "obs_mode": "state", "horizon": horizon, "episodes": args.episodes,
+    # the quick budget's goals are the training runs' (reset with seed=evaluation_seeds(0, n))
+    eval_seeds = (("reset_seed", evaluation_seeds(0, args.eval_episodes)) if args.quick_budget else
+                  ("episode_seed", [EVAL_SEED_BASE + i for i in range(args.eval_episodes)]))
+    config = {"task": args.task, "sim": args.sim, "obs_mode": "state", "horizon": horizon, "episodes": args.episodes,
               "env_steps": args.episodes * horizon, "warmup_episodes": args.warmup_episodes,
-              "seeds": args.seeds, "eval_every": args.eval_every, "eval_episode_seeds": eval_seeds,
+              "updates_per_episode": args.updates_per_episode or horizon,
+              "seeds": args.seeds, "eval_every": args.eval_every, "eval_reset": eval_seeds[0], "eval_episode_seeds": eval_seeds[1],
               "hidden": list(HIDDEN), "learning_rate": LEARNING_RATE, "batch_size": BATCH_SIZE,
               "exploration_noise": EXPLORATION_NOISE, "her": {"strategy": "future", "n_sampled_goal": N_SAMPLED_GOAL},
               "sb3_normalize": args.sb3_normalize, "torch_threads": torch.get_num_threads(),
@@ -337,11 +387,11 @@ def main(argv=None) -> int:
                    "wall_clock_seconds": time.perf_counter() - started, "runs": runs}
         write_atomically(args.out / "results.json",
                          lambda tmp: tmp.write_text(json.dumps(results, indent=1) + "\n"))
-        plot(runs, args.out / "learning_curve.png", args.eval_episodes)
+        plot(runs, args.out / "learning_curve.png", args.eval_episodes, args.task, args.sim)
         return results
 
     total_steps = len(args.methods) * len(args.seeds) * args.episodes * horizon
-    with tqdm(total=total_steps, unit="step", desc="TD3+HER reach", dynamic_ncols=True,
+    with tqdm(total=total_steps, unit="step", desc=f"TD3+HER {Path(args.task).stem}", dynamic_ncols=True,
               mininterval=0.1 if sys.stderr.isatty() else 10.0) as progress:
         for seed in args.seeds:
             for method in args.methods:
@@ -350,7 +400,8 @@ def main(argv=None) -> int:
     results = save()
     for method, s in results["summary"].items():
         if isinstance(s, dict):
-            print(f"{method:5s} final success {s['final_success_mean']:.3f} +- {s['final_success_std']:.3f} "
+            print(f"{method:5s} final success {s['final_success_mean']:.3f} +- {s['final_success_std']:.3f}, "
+                  f"final distance {s['final_distance_mean']:.3f} m "
                   f"over {s['seeds']} seeds, {s['env_steps']} env steps, train {s['train_seconds_mean']:.0f} s/seed")
     print(f"wall-clock {results['wall_clock_seconds']:.0f} s; results in {args.out}")
     return 0
