@@ -353,9 +353,11 @@ def main(argv=None) -> int:
             f"td3_her_{Path(args.task).stem}_{args.sim}_state"
         args.out = Path("benchmarks/results") / name
     try:
-        horizon = make_env(args).unwrapped.scene.horizon
+        probe = make_env(args)
     except ValueError as error:  # an unknown task, a malformed YAML
         parser.error(str(error))
+    horizon = probe.unwrapped.scene.horizon
+    probe.close()
     if args.episodes < 1 or args.eval_every < 1 or args.eval_episodes < 1 or args.warmup_episodes < 0 \
             or (args.updates_per_episode is not None and args.updates_per_episode < 1):
         parser.error("--episodes, --eval-every, --eval-episodes and --updates-per-episode must be >= 1, "
