@@ -49,7 +49,6 @@ import json
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -60,6 +59,7 @@ from tqdm import tqdm
 import sims
 from replan.config import BUDGETS
 from replan.her import HERConfig, HERReplayBuffer
+from replan.run_folder import atomic_path, write_text
 from replan.td3 import TD3, TD3Config
 from replan.train import evaluation_seeds
 
@@ -280,21 +280,6 @@ def summarise(runs: dict) -> dict:
     return summary
 
 
-def write_atomically(path: Path, write) -> None:
-    """``write(tmp_path)`` into the same folder, then rename over ``path`` (readers never see half a file)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def plot(runs: dict, path: Path, eval_episodes: int, task: str, sim: str) -> None:
     import matplotlib
 
@@ -319,7 +304,8 @@ def plot(runs: dict, path: Path, eval_episodes: int, task: str, sim: str) -> Non
     ax.set_title(f"TD3 + HER on {task} ({sim}, state); line: mean, band: min-max over seeds", fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    write_atomically(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
 
 
@@ -387,8 +373,7 @@ def main(argv=None) -> int:
     def save():
         results = {"config": config, "versions": versions(), "summary": summarise(runs),
                    "wall_clock_seconds": time.perf_counter() - started, "runs": runs}
-        write_atomically(args.out / "results.json",
-                         lambda tmp: tmp.write_text(json.dumps(results, indent=1) + "\n"))
+        write_text(args.out / "results.json", json.dumps(results, indent=1) + "\n")
         plot(runs, args.out / "learning_curve.png", args.eval_episodes, args.task, args.sim)
         return results
 

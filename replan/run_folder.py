@@ -39,15 +39,24 @@ def default_run_folder(config) -> Path:
     return Path(f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(final: Path):
-    """Yield a temporary path next to ``final``; move it into place only on success."""
+    """Yield a temporary path next to ``final``; move it into place only on success, with the
+    permissions a plain ``open`` would give it (``mkstemp`` makes 0600, which would keep a shared
+    run folder's results from everyone but its owner)."""
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.stem}.", suffix=final.suffix)
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, final)
     finally:
         if os.path.exists(tmp):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
+import stat
 
 import pytest
 import yaml
@@ -11,7 +13,7 @@ import yaml
 import replan.train as train_module
 from replan.cli import main
 from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
-from replan.run_folder import RunFolder
+from replan.run_folder import RunFolder, write_json
 from replan.train import RunError, evaluation_seeds, train
 
 RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json", "eval.mp4",
@@ -20,13 +22,27 @@ RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt",
              "figures/subgoals.png")
 
 
+@pytest.mark.parametrize("umask", [0o022, 0o077], ids=["umask-022", "umask-077"])
+def test_results_are_written_with_the_permissions_of_the_umask(tmp_path, umask):
+    previous = os.umask(umask)
+    try:
+        write_json(tmp_path / "eval.json", {"success_rate": 0.5})  # through a temporary file and a rename
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE((tmp_path / "eval.json").stat().st_mode) == 0o666 & ~umask
+    assert [p.name for p in tmp_path.iterdir()] == ["eval.json"]  # no temporary file left
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sim", ["pybullet", "sapien"])
 def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     out = tmp_path / "run"
     assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--out", str(out), "--no-progress"]) == 0
+    umask = os.umask(0)
+    os.umask(umask)
     for name in RUN_FILES:
         assert (out / name).is_file(), name
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask, name  # as a plain open() would
     result = json.loads((out / "eval.json").read_text())
     assert result["goals"] == BUDGETS["smoke"].eval_goals
     assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
