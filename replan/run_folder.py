@@ -40,6 +40,14 @@ def default_run_folder(config) -> Path:
 
 
 def _umask() -> int:
+    """The process's umask, read without changing it where Linux says it (``os.umask`` can only set
+    it, and setting it briefly to 0 would race with other threads creating files)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
     mask = os.umask(0)
     os.umask(mask)
     return mask
