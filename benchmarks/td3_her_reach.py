@@ -313,7 +313,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="reach", help="task name or YAML path (default reach)")
     parser.add_argument("--sim", default="pybullet", choices=sims.SIMULATORS)
-    parser.add_argument("--episodes", type=int, default=80, help="training episodes per run (one horizon each)")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="training episodes per run (one horizon each; default 80, or the quick budget's 300 "
+                             "with --quick-budget, where a value given here replaces that number only)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-every", type=int, default=10, help="episodes between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=20, help="fixed, seeded evaluation episodes")
@@ -331,9 +333,12 @@ def main(argv=None) -> int:
     if args.quick_budget:
         quick = BUDGETS["quick"]
         per_epoch = quick.episodes_per_epoch
-        args.episodes, args.warmup_episodes = quick.epochs * per_epoch, quick.random_epochs * per_epoch
+        args.episodes = quick.epochs * per_epoch if args.episodes is None else args.episodes
+        args.warmup_episodes = quick.random_epochs * per_epoch
         args.updates_per_episode = quick.policy_updates_per_epoch // per_epoch
         args.eval_every, args.eval_episodes = quick.eval_every * per_epoch, quick.eval_goals
+    elif args.episodes is None:
+        args.episodes = 80
     if args.out is None:
         name = "td3_her_reach" if (args.task, args.sim) == ("reach", "pybullet") else \
             f"td3_her_{Path(args.task).stem}_{args.sim}_state"
