@@ -287,22 +287,26 @@ def plot(runs: dict, path: Path, eval_episodes: int, task: str, sim: str) -> Non
     import matplotlib.pyplot as plt
 
     labels = {"ours": "ours (replan.td3 + replan.her)", "sb3": "Stable-Baselines3 TD3 + HerReplayBuffer"}
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, (ax_success, ax_distance) = plt.subplots(1, 2, figsize=(10.0, 4.0))
     for method, per_seed in runs.items():
         if not per_seed:
             continue
         curves = list(per_seed.values())
         steps = np.array([p["env_steps"] for p in curves[0]["curve"]])
-        success = np.array([[p["success"] for p in run["curve"]] for run in curves if len(run["curve"]) == len(steps)])
-        mean = success.mean(0)
-        line, = ax.plot(steps, mean, label=f"{labels[method]} ({len(success)} seeds)")
-        ax.fill_between(steps, success.min(0), success.max(0), color=line.get_color(), alpha=0.2)
-    ax.axhline(0.95, color="grey", linestyle=":", linewidth=1)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel(f"success rate ({eval_episodes} fixed eval episodes)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"TD3 + HER on {task} ({sim}, state); line: mean, band: min-max over seeds", fontsize=10)
-    ax.legend(loc="lower right", fontsize=8)
+        complete = [run["curve"] for run in curves if len(run["curve"]) == len(steps)]
+        for ax, key in ((ax_success, "success"), (ax_distance, "final_distance")):
+            values = np.array([[p[key] for p in curve] for curve in complete])
+            line, = ax.plot(steps, values.mean(0), label=f"{labels[method]} ({len(values)} seeds)")
+            ax.fill_between(steps, values.min(0), values.max(0), color=line.get_color(), alpha=0.2)
+    if task == "reach":  # the target for our TD3 + HER on reach
+        ax_success.axhline(0.95, color="grey", linestyle=":", linewidth=1, label="target on reach (0.95)")
+    ax_success.set_ylabel(f"success rate ({eval_episodes} fixed eval episodes)")
+    ax_success.set_ylim(-0.02, 1.02)
+    ax_distance.set_ylabel("final distance to the goal (m), same episodes")
+    for ax in (ax_success, ax_distance):
+        ax.set_xlabel("env steps")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"TD3 + HER on {task} ({sim}, state); line: mean, band: min-max over seeds", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
