@@ -53,6 +53,9 @@ REM_EPISODES = 50
 PROJECTION_SAMPLE = 4_096
 ENCODE_BATCH = 64
 APPEARANCE_SAMPLE = 800  # exploration images whose cells are clustered by appearance
+# below this fraction of the exploration images' pixels the robot branch has taken no arm (the arm
+# covers 6-17 % of them in the quick runs' images)
+ROBOT_MASK_FLOOR = 0.005
 
 
 class REPlan(PursuesSubgoals, Method):
@@ -145,6 +148,12 @@ class REPlan(PursuesSubgoals, Method):
                           "draw them: exploration that shows them in more places, e.g. "
                           "exploration_object_starts: start_or_goal, or more DRM steps)",
                           stacklevel=2)
+        if metrics.get("robot_fraction", 1.0) < ROBOT_MASK_FLOOR:  # the other known failure
+            warnings.warn(f"DRM's robot branch took no arm: its mask covers {metrics['robot_fraction']:.1%} of "
+                          f"the exploration images' pixels, so the robot part of the latent carries no robot "
+                          f"pose (the object cells or the background drew the arm: {metrics['cells_on']:.1f} "
+                          "cells on per image); DRM found the arm with other seeds, so train again with "
+                          "another --seed", stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
 
     def _freeze(self) -> None:

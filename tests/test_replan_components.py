@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -311,6 +313,28 @@ def test_replan_warns_when_drm_found_no_object():
     assert health["drm/object_prototypes"] == 0 and health["drm/cells_on"] == 0
     assert health["drm/latent_scale_object0"] == 1.0  # the off cells' z^where is not amplified
     assert health["drm/latent_scale_robot"] != 1.0  # the robot part still is scaled
+
+
+def test_replan_warns_when_drms_robot_branch_took_no_arm():
+    """The other failure (the robot mask empty, the arm drawn by the cells) is said too."""
+    import pytest
+
+    from replan.agent import REPlan
+    from replan.config import build_config
+    from replan.method import EnvSpec
+
+    config = build_config("replan", "push", "pybullet", 0, "smoke")
+    method = REPlan(config, EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=0), seed=0)
+    images = np.random.default_rng(0).integers(0, 255, (16, 64, 64, 3), dtype=np.uint8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a robot mask at its initial ~50 % raises nothing
+        assert method.finish_representation(images)["drm/robot_fraction"] > 0.1
+    method = REPlan(config, EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=0), seed=0)
+    with torch.no_grad():
+        method.drm.ro_mask_decoder.net[-1].bias.fill_(-20.0)  # the mask off everywhere
+    with pytest.warns(UserWarning, match="robot branch took no arm"):
+        health = method.finish_representation(images)
+    assert health["drm/robot_fraction"] < 1e-3
 
 
 def test_reward_composition_splits_the_l1_distance_into_robot_and_object_parts():
