@@ -317,8 +317,6 @@ def test_replan_warns_when_drm_found_no_object():
 
 def test_replan_warns_when_drms_robot_branch_took_no_arm():
     """The other failure (the robot mask empty, the arm drawn by the cells) is said too."""
-    import pytest
-
     from replan.agent import REPlan
     from replan.config import build_config
     from replan.method import EnvSpec
