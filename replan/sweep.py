@@ -256,19 +256,15 @@ class RayExecutor:
         self._in_flight.discard(handle)
         return self._ray.get(handle)
 
-    def stop(self, timeout: float = 120.0, recancel_every: float = 10.0) -> int:
+    def stop(self, timeout: float = 120.0) -> int:
         """Cancel the tasks in flight (each stops its run, see ``execute``) and wait up to ``timeout``
-        seconds for them to end, cancelling the ones still running again every ``recancel_every``
-        seconds (Ray can lose a cancel that races with the task's own progress, ray-project/ray#24359;
-        a task that got the first one has long stopped its run by then); returns how many were running."""
+        seconds for them to end; returns how many were running."""
         handles = list(self._in_flight)
-        finished, running = self._ray.wait(handles, num_returns=len(handles), timeout=0) if handles else ([], [])
-        deadline = time.monotonic() + timeout
-        while running and time.monotonic() < deadline:
-            for handle in running:
-                self._ray.cancel(handle)
-            wait = min(recancel_every, max(0.0, deadline - time.monotonic()))
-            _, running = self._ray.wait(running, num_returns=len(running), timeout=wait)
+        finished, _ = self._ray.wait(handles, num_returns=len(handles), timeout=0) if handles else ([], [])
+        for handle in handles:
+            self._ray.cancel(handle)
+        if handles:
+            self._ray.wait(handles, num_returns=len(handles), timeout=timeout)
         self._in_flight.clear()
         return len(handles) - len(finished)
 

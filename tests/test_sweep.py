@@ -167,25 +167,3 @@ def test_ray_executor_without_ray_says_how_to_install_it(tmp_path, capsys, monke
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     assert main(["sweep", *GRID, "--out", str(tmp_path / "s"), "--executor", "ray"]) == 2
     assert "pip install -e '.[ray]'" in capsys.readouterr().err
-
-
-def test_stopping_ray_cancels_again_a_task_that_lost_its_cancel():
-    """Ray can lose a cancel (ray-project/ray#24359): the sweep sends it again rather than wait out
-    its whole timeout (a CI run of the Ray case above once did, its run still training 2 min on)."""
-    from replan.sweep import RayExecutor
-
-    class FakeRay:  # one running task that ignores the first cancel
-        def __init__(self):
-            self.cancels = 0
-
-        def cancel(self, handle):
-            self.cancels += 1
-
-        def wait(self, handles, num_returns, timeout):
-            done = [h for h in handles if self.cancels >= 2]
-            return done, [h for h in handles if h not in done]
-
-    executor = object.__new__(RayExecutor)  # no Ray session: only stop's own logic is under test
-    executor._ray, executor._in_flight = FakeRay(), {"task"}
-    assert executor.stop(timeout=60.0, recancel_every=0.01) == 1
-    assert executor._ray.cancels == 2 and not executor._in_flight
