@@ -122,6 +122,7 @@ def _tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
 
 def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
     """Train (or resume) one run in a fresh ``replan-bench train`` process; never raises for a failed run."""
+    _let_ray_cancel_reach_this_task()
     folder = run_folder(options.out, run)
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / RUN_LOG
@@ -169,6 +170,16 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
         returncode = -1  # exited cleanly without an evaluation: not finished
     wall = time.monotonic() - started
     return Attempt(run, attempt, returncode, str(log), "" if returncode == 0 else _tail(log), wall)
+
+
+def _let_ray_cancel_reach_this_task() -> None:
+    """Ray cancels a running task by raising ``KeyboardInterrupt`` in it as a SIGINT would, which
+    Python skips while SIGINT is ignored, as it is in a sweep started in the background
+    (``replan-bench sweep ... &`` from a script, ``nohup``) and in every process it starts: there the
+    cancelled run would go on training. Give SIGINT back its handler (in the task's main thread only;
+    the local executor's threads are stopped through ``stop_runs``)."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _wait_interruptibly(process: subprocess.Popen) -> int:

@@ -117,18 +117,24 @@ def _being_trained(folder) -> bool:
         return True
 
 
+def _ignore_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a shell does to a command it starts in the background
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("executor", ["local", "ray"])
-def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor):
+@pytest.mark.parametrize("executor, background", [("local", False), ("ray", False), ("ray", True)],
+                         ids=["local", "ray", "ray-started-in-background"])
+def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor, background):
     """SIGTERM to the sweep (as `kill` sends it): its running ``train`` stops too, instead of training
-    on unseen and holding its folder against the resume; with Ray, through the cancelled task."""
+    on unseen and holding its folder against the resume; with Ray, through the cancelled task, also
+    when the sweep was started with SIGINT ignored (``&`` in a script), which Ray's cancel relies on."""
     long = tmp_path / "long.yaml"
     long.write_text(yaml.safe_dump({"budget": {"representation_steps": 1_000_000}}))  # runs until stopped
     out = tmp_path / "grid"
     run = out / "push-pybullet" / "rig-s0"
     sweep = subprocess.Popen([sys.executable, "-m", "replan.cli", "sweep", *GRID[:1], "rig", *GRID[3:],
                               "--out", str(out), "--config", str(long), "--executor", executor],
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True, preexec_fn=_ignore_sigint if background else None)
     try:
         deadline = time.monotonic() + 300
         while not (run / "train.lock").is_file() or not _being_trained(run):
