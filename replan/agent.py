@@ -53,8 +53,8 @@ REM_EPISODES = 50
 PROJECTION_SAMPLE = 4_096
 ENCODE_BATCH = 64
 APPEARANCE_SAMPLE = 800  # exploration images whose cells are clustered by appearance
-# below this fraction of the exploration images' pixels the robot branch has taken no arm (the arm
-# covers 6-17 % of them in the quick runs' images)
+# below this fraction of the exploration images' pixels the robot branch has taken no arm (its mask
+# covers 6-17 % of them in the quick runs where DRM found the arm: drm/robot_fraction)
 ROBOT_MASK_FLOOR = 0.005
 
 
@@ -152,7 +152,7 @@ class REPlan(PursuesSubgoals, Method):
             warnings.warn(f"DRM's robot branch took no arm: its mask covers {metrics['robot_fraction']:.1%} of "
                           f"the exploration images' pixels, so the robot part of the latent carries no robot "
                           f"pose (the object cells or the background drew the arm: {metrics['cells_on']:.1f} "
-                          "cells on per image); DRM found the arm with other seeds, so train again with "
+                          "cells on per image); DRM has found the arm in other runs, so train again with "
                           "another --seed", stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
 
