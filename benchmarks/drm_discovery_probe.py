@@ -53,6 +53,9 @@ def main() -> None:
                         help="measure as training sees it: the warm-ups on (every cell present, every box opaque)")
     parser.add_argument("--per-cell", action="store_true",
                         help="also split the glimpses' z^what KL by what their boxes hold (missed robot pixels, red pixels)")
+    parser.add_argument("--init", metavar="RUN_FOLDER",
+                        help="start from this training run's DRM instead of a fresh one (its background restarted "
+                             "at these images' median); prints a step-0 line first")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="DRMConfig overrides")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -67,24 +70,48 @@ def main() -> None:
     red = (held_out[:, 0] - held_out[:, 1] > 0.3)[:, None]
     median = images_to_tensor(np.median(images[::4], axis=0, keepdims=True).astype(np.uint8))
     robot = ((held_out - median).abs().sum(1, keepdim=True) > 0.1) & ~red
+    if args.init:
+        start_from_run(drm, args.init, images)
     start, done = time.time(), 0
+    measure = dict(drm=drm, held_out=held_out, red=red, robot=robot, train_mode=args.train_mode, per_cell=args.per_cell)
+    if args.init:
+        print(json.dumps({"tag": args.tag, "step": 0, "s": 0, **held_out_line(**measure)}), flush=True)
     while done < args.steps:
         metrics = train_drm(drm, optimizers, images, args.every, 16, rng)
         done += args.every
-        drm.train(args.train_mode)
-        with torch.no_grad():
-            out = drm(held_out, sample=False)
-        health = decomposition_health(out)
         print(json.dumps({
-            "tag": args.tag, "step": done, "s": round(time.time() - start), "cells_on": round(health["cells_on"], 2),
-            "red_in_obj": round(float(out.mask_objects[red].mean()), 3),
-            "red_in_robot": None if out.mask_robot is None else round(float(out.mask_robot[red].mean()), 3),
-            "red_drawn_by_bg": round(float((out.rgb_bg[:, :1] - out.rgb_bg[:, 1:2] > 0.3)[red].float().mean()), 3),
+            "tag": args.tag, "step": done, "s": round(time.time() - start), **held_out_line(**measure),
             "loss": round(metrics["drm/loss"], 1), "kl_what": round(metrics["drm/kl_what"], 1),
             "kl_where": round(metrics["drm/kl_where"], 1),
-            **(glimpse_kl_by_content(drm, held_out, robot, out.mask_robot, red) if args.per_cell else {}),
         }), flush=True)
 
+
+def start_from_run(drm: DRM, run_folder: str, images: np.ndarray) -> None:
+    """Load a training run's DRM (its ``checkpoint.pt``, after the representation stage) and start
+    its static background again at these images' median: the glimpses, the robot branch and the
+    step count (so the warm-ups and annealing are over) are the run's; the table is these images'."""
+    checkpoint = torch.load(f"{run_folder}/checkpoint.pt", map_location="cpu", weights_only=False)
+    if checkpoint["state"]["stage"] == "representation":
+        raise SystemExit(f"{run_folder} has not finished training its DRM (stage 'representation')")
+    drm.load_state_dict(checkpoint["method"]["drm"])
+    sample = images[np.random.default_rng(1).choice(len(images), size=min(len(images), 512), replace=False)]
+    with torch.no_grad():
+        drm.init_background(images_to_tensor(sample))
+
+
+@torch.no_grad()
+def held_out_line(drm: DRM, held_out: torch.Tensor, red: torch.Tensor, robot: torch.Tensor, train_mode: bool,
+                  per_cell: bool) -> dict:
+    drm.train(train_mode)
+    out = drm(held_out, sample=False)
+    drm.train(True)
+    return {
+        "cells_on": round(decomposition_health(out)["cells_on"], 2),
+        "red_in_obj": round(float(out.mask_objects[red].mean()), 3),
+        "red_in_robot": None if out.mask_robot is None else round(float(out.mask_robot[red].mean()), 3),
+        "red_drawn_by_bg": round(float((out.rgb_bg[:, :1] - out.rgb_bg[:, 1:2] > 0.3)[red].float().mean()), 3),
+        **(glimpse_kl_by_content(drm, held_out, robot, out.mask_robot, red) if per_cell else {}),
+    }
 
 @torch.no_grad()
 def glimpse_kl_by_content(drm: DRM, images: torch.Tensor, robot: torch.Tensor, mask_robot: torch.Tensor,

@@ -68,7 +68,11 @@ background does not draw the puck there: the puck is left unexplained) or an 8 x
 warm-ups the 4 x 4 grid's boxes cover 0-5 % of the puck's pixels in both simulators, so whether
 a glimpse learns the puck before the cells must pay for themselves is left to chance; what keeps
 PyBullet's glimpse code alive in the warm-up is the part of the arm its robot branch misses
-(40-59 % of the arm's pixels, against 9-11 % in SAPIEN).
+(40-59 % of the arm's pixels, against 9-11 % in SAPIEN). SAPIEN's loss itself does reward the
+puck: a DRM that found it in PyBullet keeps its cells on it through 500 steps on SAPIEN's images
+alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12 nats of z^what + z^where KL per
+image and explaining the puck gains ~74 (``benchmarks/results/drm_discovery_probe/``): what
+fails in SAPIEN is finding the puck from a fresh start.
 """
 
 from __future__ import annotations

@@ -209,6 +209,26 @@ def test_drm_mixture_masks_partition_every_pixel_and_the_loss_is_finite():
     assert all(np.isfinite(v) for v in losses.values()), losses
 
 
+@pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])
+def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
+    """64x64 on a CPU, the paper's 128x128 for the `paper` budget: cells, glimpses and the robot
+    decoder scale with the image, so the grid stays 4 x 4 and the state latent keeps its size."""
+    from replan.config import build_config
+    from replan.drm import DRM
+
+    config = build_config("replan", "push", "pybullet", 0, budget).drm
+    assert config.image_size == size and config.grid == 4 and config.cell_px == size // 4
+    torch.manual_seed(0)
+    drm = DRM(config)
+    images = torch.rand(2, 3, size, size)
+    out = drm(images)
+    assert out.recon.shape == images.shape and out.mask_robot.shape == (2, 1, size, size)
+    assert out.z_where.shape == (2, 16, 4)
+    assert drm.state_latent(images, 1).shape == (2, config.z_ro_mask + 2)
+    losses = drm.train_step(images, drm.optimizers())
+    assert all(np.isfinite(v) for v in losses.values()), losses
+
+
 
 @pytest.mark.parametrize("learned", [True, False])
 def test_static_background_starts_at_the_median_and_is_learned_only_when_asked(learned):
