@@ -17,6 +17,8 @@ told without labels, as the pixels more than 0.1 (summed over channels) off the 
 images' median that are not red: in ``pusher_1``'s PyBullet images this finds the ground-truth
 robot mask (recall 0.99998, precision 1.0), as nothing but the robot and the puck ever
 moves there; in SAPIEN's it is the same rule.
+``--init RUN`` starts from that run's trained DRM (fresh optimisers, the static background restarted
+at the given images' median): does a decomposition found elsewhere survive training on these images?
 ``replan-bench diagnose`` scores a real
 run's masks against the simulator's segmentation; this is the quick look in between.
 
@@ -112,6 +114,7 @@ def held_out_line(drm: DRM, held_out: torch.Tensor, red: torch.Tensor, robot: to
         "red_drawn_by_bg": round(float((out.rgb_bg[:, :1] - out.rgb_bg[:, 1:2] > 0.3)[red].float().mean()), 3),
         **(glimpse_kl_by_content(drm, held_out, robot, out.mask_robot, red) if per_cell else {}),
     }
+
 
 @torch.no_grad()
 def glimpse_kl_by_content(drm: DRM, images: torch.Tensor, robot: torch.Tensor, mask_robot: torch.Tensor,
