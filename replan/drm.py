@@ -70,9 +70,10 @@ a glimpse learns the puck before the cells must pay for themselves is left to ch
 PyBullet's glimpse code alive in the warm-up is the part of the arm its robot branch misses
 (40-59 % of the arm's pixels, against 9-11 % in SAPIEN). SAPIEN's loss itself does reward the
 puck: a DRM that found it in PyBullet keeps its cells on it through 500 steps on SAPIEN's images
-alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12 nats of z^what + z^where KL per
-image and explaining the puck gains ~74 (``benchmarks/results/drm_discovery_probe/``): what
-fails in SAPIEN is finding the puck from a fresh start.
+alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12 nats of
+z^what + z^where KL per image and explaining the puck gains ~74
+(``benchmarks/results/drm_discovery_probe/``): what fails in SAPIEN is finding the puck from a
+fresh start.
 """
 
 from __future__ import annotations

@@ -229,7 +229,6 @@ def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
     assert all(np.isfinite(v) for v in losses.values()), losses
 
 
-
 @pytest.mark.parametrize("learned", [True, False])
 def test_static_background_starts_at_the_median_and_is_learned_only_when_asked(learned):
     from replan.drm import DRM, DRMConfig, train_drm
