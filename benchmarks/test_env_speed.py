@@ -1,6 +1,6 @@
 """Rendered env steps per second (rgb 64x64) against the raw simulator, in the same run.
 
-    .venv/bin/python -m pytest benchmarks/ --benchmark-enable --benchmark-group-by=param:env \
+    .venv/bin/python -m pytest benchmarks/ -n 0 --benchmark-enable --benchmark-group-by=param:env \
         --benchmark-columns=mean,ops
 
 For each simulator and robot variant, three numbers on the same scene (``push``):

@@ -1,6 +1,6 @@
 """Latency of one REPlan replanning call (CEM over subgoals scored by REM), against its floor.
 
-    .venv/bin/python -m pytest benchmarks/test_planner_latency.py --benchmark-enable \
+    .venv/bin/python -m pytest benchmarks/test_planner_latency.py -n 0 --benchmark-enable \
         --benchmark-columns=mean,ops
 
 Two numbers, same latent size and population as the defaults (PlannerConfig; REPlan's latent at

@@ -1,7 +1,7 @@
 """Rendered env steps per second (rgb 64x64, ``push``) collected from N = 1, 2, 4 environments at
 once, for each backend, in one run, next to one raw environment as the reference.
 
-    .venv/bin/python -m pytest benchmarks/test_vector_env_speed.py --benchmark-enable \
+    .venv/bin/python -m pytest benchmarks/test_vector_env_speed.py -n 0 --benchmark-enable \
         --benchmark-columns=mean,ops
 
 - ``raw``: ``sims.make(...).step`` in this process, no vector wrapper;
