@@ -41,11 +41,3 @@ def pytest_configure(config):
     # pointing out that unbounded goal spaces (Gymnasium-Robotics style) are unbounded
     config.addinivalue_line("filterwarnings", "ignore:.*__array_wrap__ must accept context:DeprecationWarning")
     config.addinivalue_line("filterwarnings", "ignore:.*Box observation space m(in|ax)imum value is:UserWarning")
-
-
-def pytest_collection_modifyitems(config, items):
-    """Files with slow tests first (a stable sort: each file keeps its own order). The suite runs on
-    two workers that take whole files in collection order (pyproject's addopts), so the training
-    files start at once and the many short files fill in at the end."""
-    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.path not in slow_files)
