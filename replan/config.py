@@ -34,6 +34,7 @@ from baselines.tdm import TDMConfig
 from baselines.vae import VAEConfig
 from replan.curiosity import CuriosityConfig
 from replan.drm import DRMConfig
+from replan.drm_warm_start import DRM_METHODS
 from replan.her import HERConfig
 from replan.planner import PlannerConfig
 from replan.rem import REMConfig
@@ -137,6 +138,9 @@ class RunConfig:
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
     # states; "none" is the paper's raw latent, whose robot part outweighs the object's ~7x
     latent_scaling: str = "parts"
+    # a run folder whose trained DRM this run's DRM starts from, then trains on this run's images
+    # (replan/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch
+    drm_init_from: str = ""
     drm: DRMConfig = field(default_factory=DRMConfig)
     rem: REMConfig = field(default_factory=REMConfig)
     curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
@@ -252,6 +256,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if method in WITHOUT_ROBOT_BRANCH and config.drm.robot_branch:
         raise ConfigError(f"{method} has no robot branch: drm.robot_branch cannot be true "
                           "(use --method replan for DRM with its robot branch)")
+    if config.drm_init_from and method not in DRM_METHODS:
+        raise ConfigError(f"drm_init_from starts a DRM, and {method} trains none; it applies to "
+                          f"{', '.join(DRM_METHODS)}")
     return config
 
 

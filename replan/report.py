@@ -12,7 +12,8 @@ import io
 import json
 from pathlib import Path
 
-from replan.run_folder import CONFIG, EVAL, METRICS
+from replan.drm_warm_start import DRM_METHODS
+from replan.run_folder import CONFIG, EVAL, METRICS, PROVENANCE
 
 # (column title, file, key, format); a missing key prints as "-"
 COLUMNS = [
@@ -23,6 +24,7 @@ COLUMNS = [
     ("budget", "eval", "budget", "{}"),
     ("latent", "config", "latent_scaling", "{}"),
     ("exploration starts", "config", "exploration_object_starts", "{}"),
+    ("DRM from", "config", "drm_from", "{}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -87,6 +89,10 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     config.setdefault("exploration_object_starts", "task")  # and before this one: the task's starts
     if config.get("method") not in DRM_STATE_LATENT_METHODS:
         config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)
+    if config.get("method") in DRM_METHODS:  # where its DRM started (replan/drm_warm_start.py)
+        provenance = json.loads((path / PROVENANCE).read_text()) if (path / PROVENANCE).is_file() else {}
+        source = provenance.get("drm_init")
+        config["drm_from"] = f"{source['task']}, {source['sim']}, s{source['seed']}" if source else "scratch"
     return {"eval": result, "diagnose": diagnose, "config": config}
 
 

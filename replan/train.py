@@ -3,7 +3,8 @@
     exploration  random-policy episodes; their images train the representation (objects start in
                  their start or their goal region: ``exploration_object_starts``, a choice the
                  paper leaves open)
-    representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps
+    representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps;
+                 with ``drm_init_from`` DRM starts from another run's (``replan/drm_warm_start.py``)
     epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
@@ -18,6 +19,7 @@ and the seed (``evaluation_seeds``), so every method is compared on the same goa
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from dataclasses import dataclass
 
@@ -29,6 +31,7 @@ from tqdm.auto import tqdm
 
 import sims
 from replan.config import RunConfig, config_from_dict, config_to_yaml
+from replan.drm_warm_start import DRMSource, WarmStartError, load_drm_source, warm_start
 from replan.exploration import StickyRandomActions
 from replan.her import HERReplayBuffer
 from replan.method import EnvSpec, Method
@@ -204,20 +207,30 @@ def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunCon
 
 def train(config: RunConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
     folder = RunFolder(out)
+    drm_source = None
+    if config.drm_init_from and not folder.has_checkpoint():  # checked before anything is written
+        try:
+            drm_source = load_drm_source(config.drm_init_from, config.drm)
+        except WarmStartError as exc:
+            raise RunError(str(exc)) from None
     config = prepare_folder(folder, config, resume)
     try:
         with folder.writer_lock():  # one process writes a run folder at a time
-            return _train(folder, config, progress)
+            return _train(folder, config, progress, drm_source)
     except FolderBusy as exc:
         raise RunError(str(exc)) from None
 
 
-def _train(folder: RunFolder, config: RunConfig, progress: bool) -> dict:
+def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRMSource | None = None) -> dict:
     torch.set_num_threads(1)
     scene = task_scene(config)
     spec = env_spec(scene, config)
-    write_json(folder.path / PROVENANCE, provenance(resolve_task(config.task), scene, config.seed, config.sim,
-                                                              config.sim_backend))
+    record = provenance(resolve_task(config.task), scene, config.seed, config.sim, config.sim_backend)
+    if drm_source is not None:
+        record["drm_init"] = drm_source.info
+    elif config.drm_init_from:  # resumed: the DRM came from the source when the run started
+        record["drm_init"] = json.loads((folder.path / PROVENANCE).read_text())["drm_init"]
+    write_json(folder.path / PROVENANCE, record)
     rng = np.random.default_rng(config.seed)
     torch.manual_seed(config.seed)
     method = make_method(config, spec)
@@ -242,6 +255,8 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool) -> dict:
     try:
         images = _exploration_images(folder, envs, config, horizon, rng, progress)
         if state["stage"] == "representation":
+            if drm_source is not None and state["representation_step"] == 0:
+                warm_start(method.drm, drm_source, images, rng)
             _fit_representation(method, images, state, budget, rng, checkpoint_now, progress)
             metrics = method.finish_representation(images)
             state["stage"] = "epochs"
