@@ -42,6 +42,7 @@ import yaml
 from torch.distributions import Normal, kl_divergence
 
 from replan.drm import DRM, DRMConfig, decomposition_health, images_to_tensor, train_drm
+from replan.drm_warm_start import WarmStartError, load_drm_source, warm_start
 
 
 def main() -> None:
@@ -89,16 +90,14 @@ def main() -> None:
 
 
 def start_from_run(drm: DRM, run_folder: str, images: np.ndarray) -> None:
-    """Load a training run's DRM (its ``checkpoint.pt``, after the representation stage) and start
-    its static background again at these images' median: the glimpses, the robot branch and the
-    step count (so the warm-ups and annealing are over) are the run's; the table is these images'."""
-    checkpoint = torch.load(f"{run_folder}/checkpoint.pt", map_location="cpu", weights_only=False)
-    if checkpoint["state"]["stage"] == "representation":
-        raise SystemExit(f"{run_folder} has not finished training its DRM (stage 'representation')")
-    drm.load_state_dict(checkpoint["method"]["drm"])
-    sample = images[np.random.default_rng(1).choice(len(images), size=min(len(images), 512), replace=False)]
-    with torch.no_grad():
-        drm.init_background(images_to_tensor(sample))
+    """A training run's DRM (``replan/drm_warm_start.py``, as ``drm_init_from`` starts one): the
+    glimpses, the robot branch and the step count (so the warm-ups and annealing are over) are the
+    run's; the static background starts again at these images' median."""
+    try:
+        source = load_drm_source(run_folder, drm.config)
+    except WarmStartError as exc:
+        raise SystemExit(str(exc)) from None
+    warm_start(drm, source, images, np.random.default_rng(1))
 
 
 @torch.no_grad()

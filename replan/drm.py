@@ -536,11 +536,15 @@ def train_drm(drm: DRM, optimizers, images: np.ndarray, steps: int, batch: int, 
     background starts at their median on the very first step."""
     metrics = {}
     if int(drm.step) == 0:
-        sample = images[rng.choice(len(images), size=min(len(images), 512), replace=False)]
-        drm.init_background(images_to_tensor(sample))
+        start_background(drm, images, rng)
     for _ in range(steps):
         metrics = drm.train_step(images_to_tensor(images[rng.integers(0, len(images), size=batch)]), optimizers)
     return metrics
+
+
+def start_background(drm: DRM, images: np.ndarray, rng: np.random.Generator, sample: int = 512) -> None:
+    """The static background at the per-pixel median of up to ``sample`` random uint8 ``images``."""
+    drm.init_background(images_to_tensor(images[rng.choice(len(images), size=min(len(images), sample), replace=False)]))
 
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:

@@ -32,10 +32,9 @@ import numpy as np
 import torch
 import yaml
 
-from replan.drm import DRM, DRMConfig, images_to_tensor
+from replan.drm import DRM, DRMConfig, start_background
 
 DRM_METHODS = ("replan", "replan-no-cm", "replan-no-rem-cm", "dr-grl")  # the methods that train a DRM
-BACKGROUND_SAMPLE = 512  # as many images as a fresh DRM's median (replan/drm.py, train_drm)
 
 
 class WarmStartError(ValueError):
@@ -55,23 +54,21 @@ def load_drm_source(run_folder: str, drm_config: DRMConfig) -> DRMSource:
     if not checkpoint_path.is_file() or not config_path.is_file():
         raise WarmStartError(f"drm_init_from: {run_folder} is not a run folder with a checkpoint (config.yaml and "
                              "checkpoint.pt); give the folder of a run that has trained its DRM")
+    source = yaml.safe_load(config_path.read_text())
     checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
     if checkpoint["state"]["stage"] == "representation":
         raise WarmStartError(f"drm_init_from: {run_folder} has not finished training its DRM yet (stage "
                              "'representation'); resume it first, or start from another run")
     if "drm" not in checkpoint["method"]:
-        source_method = yaml.safe_load(config_path.read_text()).get("method")
-        raise WarmStartError(f"drm_init_from: {run_folder} is a {source_method} run, which trains no DRM; "
+        raise WarmStartError(f"drm_init_from: {run_folder} is a {source['method']} run, which trains no DRM; "
                              f"give a run of {', '.join(DRM_METHODS)}")
     state = checkpoint["method"]["drm"]
     try:
         DRM(drm_config).load_state_dict(state)
-    except RuntimeError as exc:
+    except RuntimeError as exc:  # torch lists each mismatch on a line of its own: name the last one
         raise WarmStartError(f"drm_init_from: the DRM of {run_folder} does not fit this run's drm config (its "
                              "image size, grid, latent sizes or robot branch differ): "
-                             f"{str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else exc}"
-                             ) from None
-    source = yaml.safe_load(config_path.read_text())
+                             f"{str(exc).splitlines()[-1].strip()}") from None
     info = {"from": str(folder), "method": source["method"], "task": Path(source["task"]).stem, "sim": source["sim"],
             "seed": source["seed"], "drm_steps": int(state["step"]),
             "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest()}
@@ -83,5 +80,4 @@ def warm_start(drm: DRM, source: DRMSource, images: np.ndarray, rng: np.random.G
     """Load the source's weights and step count into ``drm``; its static background starts again at
     the median of this run's exploration ``images``."""
     drm.load_state_dict(source.state)
-    sample = images[rng.choice(len(images), size=min(len(images), BACKGROUND_SAMPLE), replace=False)]
-    drm.init_background(images_to_tensor(sample))
+    start_background(drm, images, rng)  # as a fresh DRM's starts (replan/drm.py, train_drm)
