@@ -79,18 +79,23 @@ def csv_text(rows: list[dict]) -> str:
     return buffer.getvalue()
 
 
-def curves(out, methods, seeds) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per method: env steps and the (seeds, evaluations) success rates at the evaluated epochs."""
+def curves(out, methods, seeds) -> dict[str, dict[str, np.ndarray]]:
+    """Per method, at the evaluated epochs: ``steps`` (env steps), ``success`` and ``final_distance``
+    (each (seeds, evaluations): the success rate and mean final object-goal distance on the goal set)."""
     result = {}
     for method in methods:
         per_seed = []
         for seed in seeds:
             rows = [json.loads(line) for line in (run_folder(out, method, seed) / METRICS).read_text().splitlines()
                     if line.strip()]
-            per_seed.append([(r["env_steps"], r["eval/success_rate"]) for r in rows if "eval/success_rate" in r])
+            per_seed.append([(r["env_steps"], r["eval/success_rate"], r["eval/final_distance"])
+                             for r in rows if "eval/success_rate" in r])
         n = min(len(s) for s in per_seed)
-        steps = np.array([step for step, _ in per_seed[0][:n]])
-        result[method] = (steps, np.array([[rate for _, rate in s[:n]] for s in per_seed]))
+        result[method] = {
+            "steps": np.array([row[0] for row in per_seed[0][:n]]),
+            "success": np.array([[row[1] for row in s[:n]] for s in per_seed]),
+            "final_distance": np.array([[row[2] for row in s[:n]] for s in per_seed]),
+        }
     return result
 
 

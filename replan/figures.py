@@ -137,13 +137,18 @@ def subgoal_sequence(method, episode, seen_images: np.ndarray, seen_latents: np.
 
 def comparison_curves(curves: dict, path, title: str) -> None:
     """Like the paper's Fig. 2: per method, the evaluation success rate against environment steps,
-    mean over seeds with a band of one standard deviation."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for method, (steps, rates) in curves.items():
-        mean, std = rates.mean(0), rates.std(0)
-        ax.plot(steps, mean, label=f"{method} ({len(rates)} seeds)")
-        ax.fill_between(steps, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), alpha=0.2)
-    ax.set(xlabel="environment steps", ylabel="success rate (evaluation goals)", ylim=(-0.02, 1.02), title=title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    mean over seeds with a band of one standard deviation; beside it the mean final object-goal
+    distance on the same goals (it moves before the success rate does)."""
+    fig, (ax_success, ax_distance) = plt.subplots(1, 2, figsize=(10, 3.6), layout="constrained")
+    for method, curve in curves.items():
+        steps, seeds = curve["steps"], len(curve["success"])
+        for ax, key, low, high in ((ax_success, "success", 0.0, 1.0), (ax_distance, "final_distance", 0.0, np.inf)):
+            mean, std = curve[key].mean(0), curve[key].std(0)
+            ax.plot(steps, mean, label=f"{method} ({seeds} seeds)")
+            ax.fill_between(steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high), alpha=0.2)
+    ax_success.set(xlabel="environment steps", ylabel="success rate (evaluation goals)", ylim=(-0.02, 1.02), title=title)
+    ax_distance.set(xlabel="environment steps", ylabel="final object-goal distance (m)", title="mean over the goals")
+    for ax in (ax_success, ax_distance):
+        ax.grid(alpha=0.3)
+    ax_success.legend(fontsize=7)
     save(fig, path)

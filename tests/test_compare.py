@@ -8,7 +8,7 @@ import pytest
 
 import replan.train as train_module
 from replan.cli import main
-from replan.compare import markdown, run_folder, summary
+from replan.compare import curves, markdown, run_folder, summary
 
 
 def _fake_run(out, method, seed, success, distance, curve):
@@ -16,7 +16,8 @@ def _fake_run(out, method, seed, success, distance, curve):
     folder.mkdir(parents=True)
     (folder / "eval.json").write_text(json.dumps({"success_rate": success, "final_distance": distance,
                                                   "env_steps": 400, "wall_s": 120.0}))
-    rows = [{"epoch": i + 1, "env_steps": 100 * (i + 1), "eval/success_rate": r} for i, r in enumerate(curve)]
+    rows = [{"epoch": i + 1, "env_steps": 100 * (i + 1), "eval/success_rate": r, "eval/final_distance": 0.2 - 0.1 * r}
+            for i, r in enumerate(curve)]
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
@@ -54,3 +55,40 @@ def test_compare_checks_every_method_before_training(tmp_path, capsys):
     assert main(["compare", "--task", "push", "--methods", "rig", "nope", "--out", str(tmp_path / "c")]) == 2
     assert "unknown method 'nope'" in capsys.readouterr().err
     assert not (tmp_path / "c").exists()
+
+
+def test_curves_carry_success_and_final_distance_per_seed(tmp_path):
+    _fake_run(tmp_path, "a", 0, 0.5, 0.10, [0.0, 0.5])
+    _fake_run(tmp_path, "a", 1, 1.0, 0.02, [0.5, 1.0, 1.0])  # one more evaluation: cut to the common length
+    curve = curves(tmp_path, ["a"], [0, 1])["a"]
+    assert curve["steps"].tolist() == [100, 200]
+    assert curve["success"].tolist() == [[0.0, 0.5], [0.5, 1.0]]
+    assert curve["final_distance"].ravel().tolist() == pytest.approx([0.2, 0.15, 0.15, 0.1])
+
+
+def test_compare_of_finished_runs_updates_the_readme_without_training(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "cmp"
+    for method in ("rig", "ris"):
+        for seed in (0, 1):
+            success = 0.1 * seed if method == "ris" else 0.0
+            _fake_run(out, method, seed, success, 0.15, [0.0, success])
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- compare-push-pybullet:begin -->\nold\n<!-- compare-push-pybullet:end -->\nrest\n")
+    monkeypatch.setattr(train_module, "train", lambda *a, **k: pytest.fail("a finished run was retrained"))
+    args = ["compare", "--task", "push", "--sim", "pybullet", "--methods", "rig", "ris", "--seeds", "0", "1",
+            "--out", str(out), "--update-readme", str(readme), "--no-progress"]
+    assert main(args) == 0
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith("rest\n") and "old" not in text
+    assert f"`replan-bench compare --task push --sim pybullet --methods rig ris --seeds 0 1 --budget quick --out {out}`" in text
+    assert "| rig | 2 | 0.0 +- 0.0 % | 0.150 +- 0.000 |" in text and "| ris | 2 | 5.0 +- 5.0 % |" in text
+    assert (out / "learning_curves.png").stat().st_size > 0
+
+
+def test_compare_refuses_a_readme_without_its_markers_before_training(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text("no markers here\n")
+    args = ["compare", "--task", "push", "--methods", "rig", "--out", str(tmp_path / "c"), "--update-readme", str(readme)]
+    assert main(args) == 2
+    assert "<!-- compare-push-pybullet:begin -->" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists() and readme.read_text() == "no markers here\n"
