@@ -443,6 +443,8 @@ def cmd_transfer(args) -> int:
     if args.episodes is not None and args.episodes < 2:
         raise UserError(f"--episodes must be at least 2 (the position probe fits on even episodes and measures "
                         f"on odd ones), got {args.episodes}")
+    if args.update_readme:  # a README without the markers fails now, not after training and measuring
+        _section_markers(Path(args.update_readme), args.section)
     if args.runs:
         given = [flag for flag, value in (("--task", args.task), ("--methods", args.methods),
                                           ("--train-sim", args.train_sim), ("--eval-sim", args.eval_sim),

@@ -195,6 +195,7 @@ def test_finished_runs_are_reused_not_retrained(study, monkeypatch, capsys):
     (["--runs", "missing"], "is not a run folder with a checkpoint"),
     (["--runs", "config-only"], "is not a run folder with a checkpoint"),
     (["--runs", "config-only", "--task", "push"], "leave out --task"),
+    (["--task", "push", "--update-readme", "NOTES.md"], "NOTES.md does not exist"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, args, message):
     monkeypatch.chdir(tmp_path)
