@@ -61,13 +61,20 @@ def summary(out, methods, seeds) -> list[dict]:
     return rows
 
 
+def result_cells(row: dict) -> str:
+    """A summary row's success, final distance, env steps and wall-clock as Markdown cells; the
+    spread (+- one standard deviation over seeds) only where there are two seeds or more."""
+    def spread(mean: float, std: float, fmt: str) -> str:
+        return f"{mean:{fmt}}" if row["seeds"] < 2 else f"{mean:{fmt}} +- {std:{fmt}}"
+    success = spread(100 * row["success_mean"], 100 * row["success_std"], ".1f")
+    distance = spread(row["final_distance_mean"], row["final_distance_std"], ".3f")
+    return f"{success} % | {distance} | {row['env_steps']:,} | {row['wall_min']:.0f}"
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| method | seeds | success (mean +- std) | final distance (m) | env steps | wall-clock per run (min) |",
              "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['method']} | {r['seeds']} | {100 * r['success_mean']:.1f} +- {100 * r['success_std']:.1f} % "
-                     f"| {r['final_distance_mean']:.3f} +- {r['final_distance_std']:.3f} | {r['env_steps']:,} "
-                     f"| {r['wall_min']:.0f} |")
+    lines += [f"| {r['method']} | {r['seeds']} | {result_cells(r)} |" for r in rows]
     return "\n".join(lines)
 
 

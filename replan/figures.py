@@ -144,7 +144,7 @@ def comparison_curves(curves: dict, path, title: str) -> None:
         steps, seeds = curve["steps"], len(curve["success"])
         for ax, key, low, high in ((ax_success, "success", 0.0, 1.0), (ax_distance, "final_distance", 0.0, np.inf)):
             mean, std = curve[key].mean(0), curve[key].std(0)
-            ax.plot(steps, mean, label=f"{method} ({seeds} seeds)")
+            ax.plot(steps, mean, label=f"{method} ({seeds} seed{'s' if seeds > 1 else ''})")
             ax.fill_between(steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high), alpha=0.2)
     ax_success.set(xlabel="environment steps", ylabel="success rate (evaluation goals)", ylim=(-0.02, 1.02), title=title)
     ax_distance.set(xlabel="environment steps", ylabel="final object-goal distance (m)", title="mean over the goals")

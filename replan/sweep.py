@@ -354,11 +354,7 @@ def summary(out, methods, tasks, sims, seeds) -> tuple[list[dict], list[str]]:
 def markdown(rows: list[dict]) -> str:
     lines = ["| task | sim | method | seeds | success (mean +- std) | final distance (m) | env steps "
              "| wall-clock per run (min) |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['task']} | {r['sim']} | {r['method']} | {r['seeds']} "
-                     f"| {100 * r['success_mean']:.1f} +- {100 * r['success_std']:.1f} % "
-                     f"| {r['final_distance_mean']:.3f} +- {r['final_distance_std']:.3f} | {r['env_steps']:,} "
-                     f"| {r['wall_min']:.0f} |")
+    lines += [f"| {r['task']} | {r['sim']} | {r['method']} | {r['seeds']} | {compare.result_cells(r)} |" for r in rows]
     return "\n".join(lines)
 
 
