@@ -32,11 +32,11 @@ def test_summary_averages_over_seeds_per_method(tmp_path):
     assert "| a | 2 | 75.0 +- 25.0 % | 0.060 +- 0.040 |" in markdown(list(rows.values()))
 
 
-
 def test_one_seed_has_no_spread_to_show(tmp_path):
     _fake_run(tmp_path, "a", 0, 0.5, 0.10, [0.0, 0.5])
     line = markdown(summary(tmp_path, ["a"], [0])).splitlines()[-1]
     assert line == "| a | 1 | 50.0 % | 0.100 | 400 | 2 |"
+
 
 @pytest.mark.slow
 def test_compare_trains_each_seed_once_and_resumes_an_unfinished_one(tmp_path, monkeypatch, capsys):
