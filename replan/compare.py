@@ -4,7 +4,10 @@ a table (Markdown + CSV) and learning curves with confidence bands, like the pap
 Every (method, seed) run lives in ``OUT/<method>-s<seed>`` and uses the seed's fixed evaluation
 goal set (``replan.train.evaluation_seeds``), so methods differ only in what they learned. A run
 whose ``eval.json`` exists is finished and not rerun; a run folder without it is resumed from
-its last checkpoint. Runs go one after another here; ``replan-bench sweep`` (issue 6) spreads a
+its last checkpoint. Beside each final distance the table puts the goals' start distance (what a
+policy that never moves the object ends with, found from the goal seeds without a simulator,
+``sims.goal_env.start_distances``) and how many goals ended at least ``CLOSER_M`` closer than
+they started. Runs go one after another here; ``replan-bench sweep`` (issue 6) spreads a
 grid over processes or a Ray cluster.
 """
 
@@ -20,6 +23,7 @@ import numpy as np
 from replan.run_folder import EVAL, METRICS, write_text
 
 TABLE_MD, TABLE_CSV, CURVES = "comparison.md", "comparison.csv", "learning_curves.png"
+CLOSER_M = 0.01  # a goal counts as "closer" when its final distance is this much below its start distance
 
 
 def run_folder(out: str | Path, method: str, seed: int) -> Path:
@@ -44,36 +48,63 @@ def run_all(out, methods, seeds, task: str, sim: str, budget: str, num_envs: int
             train(config, str(folder), resume=resume, progress=progress)
 
 
+def start_distances(result: dict) -> np.ndarray | None:
+    """The start distance of each goal of an ``eval.json`` (None for end-effector goals)."""
+    from sims.goal_env import start_distances as distances
+    from sims.tasks import load_task
+
+    scene = load_task(result["task"])
+    return None if scene.goal.target == "ee" else np.array(distances(scene, result["seeds"]))
+
+
 def summary(out, methods, seeds) -> list[dict]:
-    """Per method, over seeds: success rate and final distance (mean, std), env steps, wall-clock."""
+    """Per method, over seeds: success rate, final and start distance (mean, std), the goals that
+    ended ``CLOSER_M`` closer than they started, env steps, wall-clock."""
     rows = []
     for method in methods:
         results = [json.loads((run_folder(out, method, s) / EVAL).read_text()) for s in seeds]
         success = np.array([r["success_rate"] for r in results])
         distance = np.array([r["final_distance"] for r in results])
+        starts = [start_distances(r) for r in results]
+        if all(s is not None for s in starts):
+            start = np.array([s.mean() for s in starts])
+            closer = sum(int(np.sum(np.array(r["final_distances"]) <= s - CLOSER_M)) for r, s in zip(results, starts))
+        else:  # end-effector goals
+            start, closer = np.full(len(results), np.nan), -1
         rows.append({
             "method": method, "seeds": len(results),
             "success_mean": float(success.mean()), "success_std": float(success.std()),
             "final_distance_mean": float(distance.mean()), "final_distance_std": float(distance.std()),
+            "start_distance_mean": float(start.mean()), "start_distance_std": float(start.std()),
+            "goals_closer": closer, "goals": sum(r["goals"] for r in results),
             "env_steps": int(np.mean([r["env_steps"] for r in results])),
             "wall_min": float(np.mean([r["wall_s"] for r in results]) / 60),
         })
     return rows
 
 
+RESULT_HEADER = (f"success (mean +- std) | final distance (m) | start distance (m) | goals ended >= "
+                 f"{100 * CLOSER_M:.0f} cm closer | env steps | wall-clock per run (min)")
+
+
 def result_cells(row: dict) -> str:
-    """A summary row's success, final distance, env steps and wall-clock as Markdown cells; the
-    spread (+- one standard deviation over seeds) only where there are two seeds or more."""
+    """A summary row's ``RESULT_HEADER`` cells in Markdown; the spread (+- one standard deviation
+    over seeds) only where there are two seeds or more; "-" where end-effector goals have no start
+    distance."""
     def spread(mean: float, std: float, fmt: str) -> str:
         return f"{mean:{fmt}}" if row["seeds"] < 2 else f"{mean:{fmt}} +- {std:{fmt}}"
     success = spread(100 * row["success_mean"], 100 * row["success_std"], ".1f")
     distance = spread(row["final_distance_mean"], row["final_distance_std"], ".3f")
-    return f"{success} % | {distance} | {row['env_steps']:,} | {row['wall_min']:.0f}"
+    if row["goals_closer"] < 0:
+        start, closer = "-", "-"
+    else:
+        start = spread(row["start_distance_mean"], row["start_distance_std"], ".3f")
+        closer = f"{row['goals_closer']} / {row['goals']}"
+    return f"{success} % | {distance} | {start} | {closer} | {row['env_steps']:,} | {row['wall_min']:.0f}"
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| method | seeds | success (mean +- std) | final distance (m) | env steps | wall-clock per run (min) |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| method | seeds | {RESULT_HEADER} |", "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['method']} | {r['seeds']} | {result_cells(r)} |" for r in rows]
     return "\n".join(lines)
 
@@ -114,5 +145,6 @@ def write_comparison(out, methods, seeds, title: str) -> str:
     table = markdown(rows)
     write_text(Path(out) / TABLE_MD, table + "\n")
     write_text(Path(out) / TABLE_CSV, csv_text(rows))
-    comparison_curves(curves(out, methods, seeds), Path(out) / CURVES, title)
+    known = [r["start_distance_mean"] for r in rows if r["goals_closer"] >= 0]
+    comparison_curves(curves(out, methods, seeds), Path(out) / CURVES, title, start_distance=known[0] if known else None)
     return table

@@ -352,8 +352,7 @@ def summary(out, methods, tasks, sims, seeds) -> tuple[list[dict], list[str]]:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| task | sim | method | seeds | success (mean +- std) | final distance (m) | env steps "
-             "| wall-clock per run (min) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [f"| task | sim | method | seeds | {compare.RESULT_HEADER} |", "|---|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {r['task']} | {r['sim']} | {r['method']} | {r['seeds']} | {compare.result_cells(r)} |" for r in rows]
     return "\n".join(lines)
 

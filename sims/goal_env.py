@@ -19,6 +19,8 @@
 - ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator) and
   ``object_starts`` (``"task"``, or ``"start_or_goal"``: objects may also start in their goal
   region; ``sims/sampling.py``).
+- ``episode_for_reset`` / ``start_distances``: the episode a reset seed plays and its start
+  object-goal distance, found without a simulator (result tables compare final distances with it).
 - The goal image is rendered at reset with the goal objects at their goals and the robot at its
   start pose, before the episode's first state is set, so it never disturbs the episode.
 - Evaluation-only extras: :meth:`render_segmentation`, :attr:`camera` (intrinsics/extrinsics),
@@ -33,12 +35,13 @@ import math
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from sims.backend import Backend, SimState
 from sims.camera import CameraModel
 from sims.kinematics import GRIPPER_DOWN, SerialChain, pose_matrix
 from sims.robot_assets import ARM_JOINTS, BASE_LINK, EE_LINK, FINGER_OPEN_M, panda_urdf
-from sims.sampling import Episode, sample_episode
+from sims.sampling import Episode, sample_episode, start_goal_distance
 from sims.scene import Scene
 
 SIMULATORS = ("pybullet", "sapien")
@@ -48,6 +51,21 @@ IK_ITERATIONS_RESET = 200
 # at most max_step away, and any residual is corrected on the next step (tracking, not solving).
 IK_ITERATIONS_STEP = 1
 MAX_TARGET_LEAD_STEPS = 2  # how far (in max_steps) the target may run ahead of the end effector
+
+
+def _episode_seed(rng: np.random.Generator) -> int:
+    return int(rng.integers(2**31 - 1))
+
+
+def episode_for_reset(scene: Scene, seed: int, object_starts: str = "task") -> Episode:
+    """The episode ``GoalEnv.reset(seed=seed)`` plays, found without a simulator."""
+    return sample_episode(scene, _episode_seed(seeding.np_random(seed)[0]), object_starts)
+
+
+def start_distances(scene: Scene, seeds) -> list[float]:
+    """Each reset seed's object-goal distance at the episode's start (``sims.sampling.start_goal_distance``):
+    what a policy that never moves the objects ends with."""
+    return [start_goal_distance(scene, episode_for_reset(scene, int(seed))) for seed in seeds]
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
@@ -183,7 +201,7 @@ class ReplanGoalEnv(gym.Env):
     def _begin_reset(self, seed: int | None, options: dict | None) -> None:
         super().reset(seed=seed)
         self._check_open()
-        episode_seed = int(self.np_random.integers(2**31 - 1))
+        episode_seed = _episode_seed(self.np_random)
         if options and "episode_seed" in options:
             episode_seed = int(options["episode_seed"])
         object_starts = (options or {}).get("object_starts", "task")

@@ -52,6 +52,15 @@ class Episode:
         return self.goal.reshape(-1).astype(np.float32)
 
 
+def start_goal_distance(scene: Scene, episode: Episode) -> float:
+    """Planar distance (m) from the goal objects' starts to their goals, the largest over them: the
+    ``object_goal_distance`` a ``GoalEnv`` reports right after resetting to ``episode``."""
+    if scene.goal.target == "ee":
+        raise ValueError(f"task {scene.name!r} has an end-effector goal; its start distance needs the robot's start")
+    starts = np.array([episode.objects[name].position[:2] for name in scene.goal_targets])
+    return float(np.max(np.linalg.norm(starts - episode.goal[:, :2], axis=-1)))
+
+
 def _yaw_quaternion(yaw_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
 

@@ -8,14 +8,19 @@ import pytest
 
 import replan.train as train_module
 from replan.cli import main
-from replan.compare import curves, markdown, run_folder, summary
+from replan.compare import CLOSER_M, curves, markdown, run_folder, summary
+from replan.train import evaluation_seeds
+from sims.goal_env import start_distances
+from sims.tasks import load_task
 
 
-def _fake_run(out, method, seed, success, distance, curve):
+def _fake_run(out, method, seed, success, distance, curve, final_distances=None, task="push"):
     folder = run_folder(out, method, seed)
     folder.mkdir(parents=True)
-    (folder / "eval.json").write_text(json.dumps({"success_rate": success, "final_distance": distance,
-                                                  "env_steps": 400, "wall_s": 120.0}))
+    seeds = evaluation_seeds(seed, 4)
+    (folder / "eval.json").write_text(json.dumps({
+        "success_rate": success, "final_distance": distance, "task": task, "goals": len(seeds), "seeds": seeds,
+        "final_distances": final_distances or [distance] * len(seeds), "env_steps": 400, "wall_s": 120.0}))
     rows = [{"epoch": i + 1, "env_steps": 100 * (i + 1), "eval/success_rate": r, "eval/final_distance": 0.2 - 0.1 * r}
             for i, r in enumerate(curve)]
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -35,7 +40,23 @@ def test_summary_averages_over_seeds_per_method(tmp_path):
 def test_one_seed_has_no_spread_to_show(tmp_path):
     _fake_run(tmp_path, "a", 0, 0.5, 0.10, [0.0, 0.5])
     line = markdown(summary(tmp_path, ["a"], [0])).splitlines()[-1]
-    assert line == "| a | 1 | 50.0 % | 0.100 | 400 | 2 |"
+    start = summary(tmp_path, ["a"], [0])[0]["start_distance_mean"]
+    assert line == f"| a | 1 | 50.0 % | 0.100 | {start:.3f} | 4 / 4 | 400 | 2 |"
+
+
+def test_table_counts_the_goals_that_ended_closer_than_they_started(tmp_path):
+    starts = start_distances(load_task("push"), evaluation_seeds(0, 4))
+    moved = [starts[0] - 2 * CLOSER_M, starts[1] - 0.5 * CLOSER_M, starts[2], starts[3] + 0.05]
+    _fake_run(tmp_path, "a", 0, 0.0, sum(moved) / 4, [0.0], final_distances=moved)
+    row = summary(tmp_path, ["a"], [0])[0]
+    assert row["start_distance_mean"] == pytest.approx(sum(starts) / 4)
+    assert (row["goals_closer"], row["goals"]) == (1, 4)  # half a centimetre is not "closer"
+    assert "| 1 / 4 |" in markdown([row])
+
+
+def test_end_effector_goals_have_no_start_distance(tmp_path):
+    _fake_run(tmp_path, "a", 0, 1.0, 0.01, [1.0], task="reach")
+    assert markdown(summary(tmp_path, ["a"], [0])).splitlines()[-1] == "| a | 1 | 100.0 % | 0.010 | - | - | 400 | 2 |"
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sims
-from sims.goal_env import SIMULATORS, ReplanGoalEnv
+from sims.goal_env import SIMULATORS, ReplanGoalEnv, start_distances
 from tests.helpers import TASKS, rss_bytes, seeded_actions, task_sim_params
 
 IMAGE_TOL = 1  # uint8 levels
@@ -64,6 +64,14 @@ def test_every_task_is_registered_with_gymnasium(task):
         assert env.observation_space.contains(obs), "reset's observation is outside observation_space"
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("task,sim,obs_mode", task_sim_params(tasks=[t for t in TASKS if sims.load_task(t).goal.target != "ee"]))
+def test_start_distances_found_without_a_simulator_are_what_reset_reports(make_env, task, sim, obs_mode):
+    env = make_env(task, sim, obs_mode)
+    seeds = [0, 7, 1_000_000]
+    reported = [env.reset(seed=seed)[1]["object_goal_distance"] for seed in seeds]
+    assert start_distances(env.scene, seeds) == pytest.approx(reported, abs=1e-6)
 
 
 # --- determinism -----------------------------------------------------------------------------
