@@ -48,13 +48,13 @@ def run_all(out, methods, seeds, task: str, sim: str, budget: str, num_envs: int
             train(config, str(folder), resume=resume, progress=progress)
 
 
-def start_distances(result: dict) -> np.ndarray | None:
+def goal_start_distances(result: dict) -> np.ndarray | None:
     """The start distance of each goal of an ``eval.json`` (None for end-effector goals)."""
-    from sims.goal_env import start_distances as distances
+    from sims.goal_env import start_distances
     from sims.tasks import load_task
 
     scene = load_task(result["task"])
-    return None if scene.goal.target == "ee" else np.array(distances(scene, result["seeds"]))
+    return None if scene.goal.target == "ee" else np.array(start_distances(scene, result["seeds"]))
 
 
 def summary(out, methods, seeds) -> list[dict]:
@@ -65,7 +65,7 @@ def summary(out, methods, seeds) -> list[dict]:
         results = [json.loads((run_folder(out, method, s) / EVAL).read_text()) for s in seeds]
         success = np.array([r["success_rate"] for r in results])
         distance = np.array([r["final_distance"] for r in results])
-        starts = [start_distances(r) for r in results]
+        starts = [goal_start_distances(r) for r in results]
         if all(s is not None for s in starts):
             start = np.array([s.mean() for s in starts])
             closer = sum(int(np.sum(np.array(r["final_distances"]) <= s - CLOSER_M)) for r, s in zip(results, starts))
