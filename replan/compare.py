@@ -70,7 +70,7 @@ def summary(out, methods, seeds) -> list[dict]:
             start = np.array([s.mean() for s in starts])
             closer = sum(int(np.sum(np.array(r["final_distances"]) <= s - CLOSER_M)) for r, s in zip(results, starts))
         else:  # end-effector goals
-            start, closer = np.full(len(results), np.nan), -1
+            start, closer = np.full(len(results), np.nan), None
         rows.append({
             "method": method, "seeds": len(results),
             "success_mean": float(success.mean()), "success_std": float(success.std()),
@@ -95,7 +95,7 @@ def result_cells(row: dict) -> str:
         return f"{mean:{fmt}}" if row["seeds"] < 2 else f"{mean:{fmt}} +- {std:{fmt}}"
     success = spread(100 * row["success_mean"], 100 * row["success_std"], ".1f")
     distance = spread(row["final_distance_mean"], row["final_distance_std"], ".3f")
-    if row["goals_closer"] < 0:
+    if row["goals_closer"] is None:
         start, closer = "-", "-"
     else:
         start = spread(row["start_distance_mean"], row["start_distance_std"], ".3f")
@@ -145,6 +145,6 @@ def write_comparison(out, methods, seeds, title: str) -> str:
     table = markdown(rows)
     write_text(Path(out) / TABLE_MD, table + "\n")
     write_text(Path(out) / TABLE_CSV, csv_text(rows))
-    known = [r["start_distance_mean"] for r in rows if r["goals_closer"] >= 0]
+    known = [r["start_distance_mean"] for r in rows if r["goals_closer"] is not None]
     comparison_curves(curves(out, methods, seeds), Path(out) / CURVES, title, start_distance=known[0] if known else None)
     return table

@@ -39,9 +39,9 @@ def test_summary_averages_over_seeds_per_method(tmp_path):
 
 def test_one_seed_has_no_spread_to_show(tmp_path):
     _fake_run(tmp_path, "a", 0, 0.5, 0.10, [0.0, 0.5])
-    line = markdown(summary(tmp_path, ["a"], [0])).splitlines()[-1]
-    start = summary(tmp_path, ["a"], [0])[0]["start_distance_mean"]
-    assert line == f"| a | 1 | 50.0 % | 0.100 | {start:.3f} | 4 / 4 | 400 | 2 |"
+    rows = summary(tmp_path, ["a"], [0])
+    line = markdown(rows).splitlines()[-1]
+    assert line == f"| a | 1 | 50.0 % | 0.100 | {rows[0]['start_distance_mean']:.3f} | 4 / 4 | 400 | 2 |"
 
 
 def test_table_counts_the_goals_that_ended_closer_than_they_started(tmp_path):
