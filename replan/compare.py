@@ -5,22 +5,23 @@ Every (method, seed) run lives in ``OUT/<method>-s<seed>`` and uses the seed's f
 goal set (``replan.train.evaluation_seeds``), so methods differ only in what they learned. A run
 whose ``eval.json`` exists is finished and not rerun; a run folder without it is resumed from
 its last checkpoint. Beside each final distance the table puts the goals' start distance (what a
-policy that never moves the object ends with, found from the goal seeds without a simulator,
-``sims.goal_env.start_distances``) and how many goals ended at least ``CLOSER_M`` closer than
-they started. Runs go one after another here; ``replan-bench sweep`` (issue 6) spreads a
+policy that never moves the object ends with: recorded at the evaluation's resets, or for older
+runs found from the goal seeds without a simulator, ``sims.goal_env.start_distances``) and how
+many goals ended at least ``CLOSER_M`` closer than they started. Runs go one after another here; ``replan-bench sweep`` (issue 6) spreads a
 grid over processes or a Ray cluster.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 from pathlib import Path
 
 import numpy as np
 
-from replan.run_folder import EVAL, METRICS, write_text
+from replan.run_folder import EVAL, METRICS, PROVENANCE, write_text
 
 TABLE_MD, TABLE_CSV, CURVES = "comparison.md", "comparison.csv", "learning_curves.png"
 CLOSER_M = 0.01  # a goal counts as "closer" when its final distance is this much below its start distance
@@ -48,13 +49,32 @@ def run_all(out, methods, seeds, task: str, sim: str, budget: str, num_envs: int
             train(config, str(folder), resume=resume, progress=progress)
 
 
-def goal_start_distances(result: dict) -> np.ndarray | None:
-    """The start distance of each goal of an ``eval.json`` (None for end-effector goals)."""
-    from sims.goal_env import start_distances
-    from sims.tasks import load_task
+def goal_start_distances(result: dict, folder: Path) -> np.ndarray | None:
+    """The start distance of each goal of the ``eval.json`` of run ``folder``.
 
+    Runs record it at each evaluation episode's reset. For older runs it is found from the goal
+    seeds without a simulator, which needs the task file the run used: one whose hash differs from
+    the run's ``provenance.json`` is refused. None for older runs' end-effector goals (their start
+    needs the robot)."""
+    from sims.goal_env import start_distances
+    from sims.tasks import load_task, resolve_task
+
+    if "start_distances" in result:
+        return np.array(result["start_distances"])
     scene = load_task(result["task"])
-    return None if scene.goal.target == "ee" else np.array(start_distances(scene, result["seeds"]))
+    if scene.goal.target == "ee":
+        return None
+    record = Path(folder) / PROVENANCE
+    if record.is_file():
+        used = json.loads(record.read_text())["task_file_sha256"]
+        path = resolve_task(result["task"])
+        if hashlib.sha256(path.read_bytes()).hexdigest() != used:
+            from replan.train import RunError
+
+            raise RunError(f"{path} changed since the run in {folder} used it (its provenance.json has sha256 "
+                           f"{used[:12]}...), so its goals' start distances cannot be found again: restore the file "
+                           f"the run used, or evaluate the run again")
+    return np.array(start_distances(scene, result["seeds"]))
 
 
 def summary(out, methods, seeds) -> list[dict]:
@@ -65,7 +85,7 @@ def summary(out, methods, seeds) -> list[dict]:
         results = [json.loads((run_folder(out, method, s) / EVAL).read_text()) for s in seeds]
         success = np.array([r["success_rate"] for r in results])
         distance = np.array([r["final_distance"] for r in results])
-        starts = [goal_start_distances(r) for r in results]
+        starts = [goal_start_distances(r, run_folder(out, method, seed)) for r, seed in zip(results, seeds)]
         if all(s is not None for s in starts):
             start = np.array([s.mean() for s in starts])
             closer = sum(int(np.sum(np.array(r["final_distances"]) <= s - CLOSER_M)) for r, s in zip(results, starts))

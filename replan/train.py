@@ -89,6 +89,7 @@ class Episodes:
     bonus: np.ndarray  # N, T
     success: np.ndarray  # N (planar object-goal distance < radius at the last step)
     final_distance: np.ndarray  # N
+    start_distance: np.ndarray  # N (the same distance right after reset)
     frames: list | None = None  # camera | goal images of env 0, when recorded
 
 
@@ -105,7 +106,7 @@ def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generato
 
 def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
                  random_action_p: float, rng: np.random.Generator, record: bool = False) -> Episodes:
-    obs, _ = envs.reset(seed=seeds)
+    obs, reset_info = envs.reset(seed=seeds)
     goal_images = np.stack(envs.get_attr("goal_image"))
     z = method.encode(obs["observation"])
     method.start_episodes(z, method.encode(goal_images), explore)
@@ -130,7 +131,8 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
     return Episodes(
         latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
         bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),
-        final_distance=np.asarray(info["object_goal_distance"], dtype=np.float64), frames=frames,
+        final_distance=np.asarray(info["object_goal_distance"], dtype=np.float64),
+        start_distance=np.asarray(reset_info["object_goal_distance"], dtype=np.float64), frames=frames,
     )
 
 
@@ -140,7 +142,7 @@ def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str |
     seeds = evaluation_seeds(config.seed, config.budget.eval_goals)
     n = config.num_envs
     rng = np.random.default_rng(EVAL_SEED_BASE + config.seed)
-    success, distance, frames = [], [], None
+    success, distance, start_distance, frames = [], [], [], None
     with method.seeded_acting(EVAL_SEED_BASE + config.seed):
         for start in range(0, len(seeds), n):
             batch = seeds[start: start + n]
@@ -150,13 +152,15 @@ def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str |
             keep = min(n, len(seeds) - start)
             success.extend(ep.success[:keep].tolist())
             distance.extend(ep.final_distance[:keep].tolist())
+            start_distance.extend(ep.start_distance[:keep].tolist())
             frames = frames or ep.frames
     if video is not None and frames:
         with atomic_path(video) as tmp:
             imageio.mimwrite(tmp, [np.kron(f, np.ones((4, 4, 1), dtype=np.uint8)) for f in frames], fps=20,
                              format="FFMPEG", macro_block_size=1)
     return {"success_rate": float(np.mean(success)), "final_distance": float(np.mean(distance)),
-            "goals": len(seeds), "seeds": seeds, "success": success, "final_distances": distance}
+            "goals": len(seeds), "seeds": seeds, "success": success, "final_distances": distance,
+            "start_distances": start_distance}
 
 
 # -- the run --------------------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from replan.drm import images_to_tensor
 from replan.her import HERConfig, HERReplayBuffer
 from replan.method import EnvSpec
 from replan.train import evaluation_seeds, make_method, run_episodes
+from sims.goal_env import start_distances
+from sims.tasks import load_task
 
 torch.set_num_threads(1)
 
@@ -54,6 +56,7 @@ def test_rig_smoke_run_trains_and_evaluates(tmp_path, sim, capsys):
     assert result["method"] == "rig" and result["goals"] == BUDGETS["smoke"].eval_goals
     assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
     assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
+    assert result["start_distances"] == pytest.approx(start_distances(load_task("push"), result["seeds"]), abs=1e-6)
     assert result["representation"]["vae/mse"] > 0 and result["representation"]["vae/latent_std"] > 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and "losses/qf1_loss" in rows[-1]

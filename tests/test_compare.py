@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
@@ -11,16 +12,17 @@ from replan.cli import main
 from replan.compare import CLOSER_M, curves, markdown, run_folder, summary
 from replan.train import evaluation_seeds
 from sims.goal_env import start_distances
-from sims.tasks import load_task
+from sims.tasks import load_task, resolve_task
 
 
-def _fake_run(out, method, seed, success, distance, curve, final_distances=None, task="push"):
+def _fake_run(out, method, seed, success, distance, curve, final_distances=None, task="push", **recorded):
     folder = run_folder(out, method, seed)
     folder.mkdir(parents=True)
     seeds = evaluation_seeds(seed, 4)
     (folder / "eval.json").write_text(json.dumps({
         "success_rate": success, "final_distance": distance, "task": task, "goals": len(seeds), "seeds": seeds,
-        "final_distances": final_distances or [distance] * len(seeds), "env_steps": 400, "wall_s": 120.0}))
+        "final_distances": final_distances or [distance] * len(seeds), "env_steps": 400, "wall_s": 120.0,
+        **recorded}))
     rows = [{"epoch": i + 1, "env_steps": 100 * (i + 1), "eval/success_rate": r, "eval/final_distance": 0.2 - 0.1 * r}
             for i, r in enumerate(curve)]
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -57,6 +59,27 @@ def test_table_counts_the_goals_that_ended_closer_than_they_started(tmp_path):
 def test_end_effector_goals_have_no_start_distance(tmp_path):
     _fake_run(tmp_path, "a", 0, 1.0, 0.01, [1.0], task="reach")
     assert markdown(summary(tmp_path, ["a"], [0])).splitlines()[-1] == "| a | 1 | 100.0 % | 0.010 | - | - | 400 | 2 |"
+
+
+def test_start_distances_recorded_by_the_evaluation_are_used_for_any_goal(tmp_path):
+    _fake_run(tmp_path, "a", 0, 0.0, 0.02, [0.0], task="reach", start_distances=[0.1, 0.1, 0.01, 0.02])
+    row = summary(tmp_path, ["a"], [0])[0]
+    assert row["start_distance_mean"] == pytest.approx(0.0575) and row["goals_closer"] == 2
+
+
+def test_older_run_whose_task_file_changed_is_refused_with_one_message(tmp_path, capsys):
+    task = tmp_path / "my_push.yaml"
+    task.write_text(resolve_task("push").read_text())
+    _fake_run(tmp_path / "cmp", "rig", 0, 0.0, 0.2, [0.0], task=str(task))
+    used = hashlib.sha256(task.read_bytes()).hexdigest()
+    (run_folder(tmp_path / "cmp", "rig", 0) / "provenance.json").write_text(json.dumps({"task_file_sha256": used}))
+    args = ["compare", "--task", str(task), "--sim", "pybullet", "--methods", "rig", "--seeds", "0",
+            "--budget", "smoke", "--out", str(tmp_path / "cmp"), "--no-progress"]
+    assert main(args) == 0
+    task.write_text(task.read_text() + "\n# edited\n")
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert str(task) in err and "changed since the run" in err and "Traceback" not in err
 
 
 @pytest.mark.slow

@@ -238,4 +238,7 @@ def test_evaluation_is_reproducible_and_leaves_training_draws_alone():
     finally:
         envs.close()
     assert first["final_distances"] == second["final_distances"]
+    from sims.goal_env import start_distances  # each goal's distance at its episode's reset, recorded
+
+    assert first["start_distances"] == pytest.approx(start_distances(scene, evaluation_seeds(0, 2)), abs=1e-6)
     assert method.rng.bit_generator.state == before[0] and torch.equal(torch.random.get_rng_state(), before[1])
