@@ -145,9 +145,12 @@ class _FakeEnvs:
     def _obs(self):
         return {"observation": np.repeat(self.frames[self.t][None], self.n, axis=0)}
 
+    def _info(self):
+        return {"is_success": np.zeros(self.n, bool), "object_goal_distance": np.full(self.n, 0.1)}
+
     def reset(self, seed):
         self.t = 0
-        return self._obs(), {}
+        return self._obs(), self._info()
 
     def get_attr(self, name):
         assert name == "goal_image"
@@ -155,8 +158,7 @@ class _FakeEnvs:
 
     def step(self, action):
         self.t += 1
-        info = {"is_success": np.zeros(self.n, bool), "object_goal_distance": np.full(self.n, 0.1)}
-        return self._obs(), np.zeros(self.n), np.zeros(self.n, bool), np.zeros(self.n, bool), info
+        return self._obs(), np.zeros(self.n), np.zeros(self.n, bool), np.zeros(self.n, bool), self._info()
 
 
 @pytest.mark.parametrize("explore", [True, False])
