@@ -7,14 +7,13 @@ whose ``eval.json`` exists is finished and not rerun; a run folder without it is
 its last checkpoint. Beside each final distance the table puts the goals' start distance (what a
 policy that never moves the object ends with: recorded at the evaluation's resets, or for older
 runs found from the goal seeds without a simulator, ``sims.goal_env.start_distances``) and how
-many goals ended at least ``CLOSER_M`` closer than they started. Runs go one after another here; ``replan-bench sweep`` (issue 6) spreads a
-grid over processes or a Ray cluster.
+many goals ended at least ``CLOSER_M`` closer than they started. Runs go one after another
+here; ``replan-bench sweep`` (issue 6) spreads a grid over processes or a Ray cluster.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from replan.run_folder import EVAL, METRICS, PROVENANCE, write_text
+from sims.scene import file_sha256
 
 TABLE_MD, TABLE_CSV, CURVES = "comparison.md", "comparison.csv", "learning_curves.png"
 CLOSER_M = 0.01  # a goal counts as "closer" when its final distance is this much below its start distance
@@ -68,7 +68,7 @@ def goal_start_distances(result: dict, folder: Path) -> np.ndarray | None:
     if record.is_file():
         used = json.loads(record.read_text())["task_file_sha256"]
         path = resolve_task(result["task"])
-        if hashlib.sha256(path.read_bytes()).hexdigest() != used:
+        if file_sha256(path) != used:
             from replan.train import RunError
 
             raise RunError(f"{path} changed since the run in {folder} used it (its provenance.json has sha256 "

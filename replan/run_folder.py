@@ -17,7 +17,6 @@ is rewritten, not appended, when a resumed run drops the epochs after its checkp
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -27,6 +26,7 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
+from sims.scene import file_sha256
 from sims.vector import resolve_sim_backend
 
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
@@ -112,7 +112,7 @@ def provenance(task_file: Path, scene, seed: int, sim: str, sim_backend: str = "
         "seed": seed,
         "git_commit": _git_commit(),
         "task_file": str(task_file),
-        "task_file_sha256": hashlib.sha256(Path(task_file).read_bytes()).hexdigest(),
+        "task_file_sha256": file_sha256(task_file),
     }
 
 

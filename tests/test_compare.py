@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 
 import pytest
@@ -12,6 +11,7 @@ from replan.cli import main
 from replan.compare import CLOSER_M, curves, markdown, run_folder, summary
 from replan.train import evaluation_seeds
 from sims.goal_env import start_distances
+from sims.scene import file_sha256
 from sims.tasks import load_task, resolve_task
 
 
@@ -71,7 +71,7 @@ def test_older_run_whose_task_file_changed_is_refused_with_one_message(tmp_path,
     task = tmp_path / "my_push.yaml"
     task.write_text(resolve_task("push").read_text())
     _fake_run(tmp_path / "cmp", "rig", 0, 0.0, 0.2, [0.0], task=str(task))
-    used = hashlib.sha256(task.read_bytes()).hexdigest()
+    used = file_sha256(task)
     (run_folder(tmp_path / "cmp", "rig", 0) / "provenance.json").write_text(json.dumps({"task_file_sha256": used}))
     args = ["compare", "--task", str(task), "--sim", "pybullet", "--methods", "rig", "--seeds", "0",
             "--budget", "smoke", "--out", str(tmp_path / "cmp"), "--no-progress"]

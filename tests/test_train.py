@@ -15,6 +15,7 @@ from replan.cli import main
 from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
 from replan.run_folder import RunFolder, write_json
 from replan.train import RunError, evaluation_seeds, train
+from sims.goal_env import start_distances
 
 RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json", "eval.mp4",
              "diagnose.json", "figures/learning_curve.png", "figures/drm_decomposition.png",
@@ -238,7 +239,5 @@ def test_evaluation_is_reproducible_and_leaves_training_draws_alone():
     finally:
         envs.close()
     assert first["final_distances"] == second["final_distances"]
-    from sims.goal_env import start_distances  # each goal's distance at its episode's reset, recorded
-
     assert first["start_distances"] == pytest.approx(start_distances(scene, evaluation_seeds(0, 2)), abs=1e-6)
     assert method.rng.bit_generator.state == before[0] and torch.equal(torch.random.get_rng_state(), before[1])
