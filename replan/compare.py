@@ -61,13 +61,13 @@ def goal_start_distances(result: dict, folder: Path) -> np.ndarray | None:
 
     if "start_distances" in result:
         return np.array(result["start_distances"])
-    scene = load_task(result["task"])
+    path = resolve_task(result["task"])
+    scene = load_task(path)
     if scene.goal.target == "ee":
         return None
     record = Path(folder) / PROVENANCE
     if record.is_file():
         used = json.loads(record.read_text())["task_file_sha256"]
-        path = resolve_task(result["task"])
         if file_sha256(path) != used:
             from replan.train import RunError
 
