@@ -23,8 +23,8 @@ from replan.agent import REPlan
 from replan.cli import main
 from replan.config import BUDGETS, ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
 from replan.her import HERConfig, HERReplayBuffer
-from replan.train import evaluation_seeds, make_method, run_episodes
-from tests.test_baselines import SPEC, _FakeEnvs, _squares
+from replan.train import make_method, run_episodes
+from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
 
@@ -34,12 +34,12 @@ ABLATIONS = ("replan-no-cm", "replan-no-drm", "replan-no-rem-cm")
 def _method(name: str, overrides: dict | None = None, seed: int = 0):
     """An ablation on SPEC, its seen-state pool seeded with synthetic images (no representation training)."""
     method = make_method(build_config(name, "push", "pybullet", seed, "smoke", overrides=overrides), SPEC)
-    method.pool = method.encode(_squares(16, seed=7))
+    method.pool = method.encode(squares(16, seed=7))
     return method
 
 
 def _episode(method, n: int = 2, explore: bool = True):
-    envs = _FakeEnvs(n, SPEC.horizon)
+    envs = FakeEnvs(n, SPEC.horizon)
     return envs, run_episodes(envs, method, list(range(n)), SPEC.horizon, explore=explore, random_actions=False,
                               random_action_p=0.0, rng=np.random.default_rng(0))
 
@@ -67,18 +67,9 @@ def test_ablation_smoke_run_trains_and_evaluates(tmp_path, method, sim, capsys, 
     if method != "replan-no-drm":
         monkeypatch.setattr(agent_module, "EpisodicCuriosity", _Forbidden)  # no memory built
 
-    out = tmp_path / "run"
-    assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--method", method, "--out", str(out),
-                 "--no-progress"]) == 0
-    result = json.loads((out / "eval.json").read_text())
-    assert result["method"] == method and result["goals"] == BUDGETS["smoke"].eval_goals
-    assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
-    assert method in capsys.readouterr().out
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == [1, 2] and "losses/qf1_loss" in rows[-1]
-    config = yaml.safe_load((out / "config.yaml").read_text())
-    scores = json.loads((out / "diagnose.json").read_text())
+    run = smoke_run(tmp_path, method, sim, capsys)
+    out, result, rows, config, scores = run.out, run.result, run.rows, run.config, run.scores
+    assert "losses/qf1_loss" in rows[-1]
     figures = out / "figures"
     if method == "replan-no-drm":
         assert result["representation"]["vae/mse"] > 0 and "charts/rem_accuracy_heldout" in rows[-1]
@@ -149,7 +140,7 @@ def test_no_drm_has_no_drm_and_its_latents_are_the_vae_means(monkeypatch):
     method = _method("replan-no-drm", overrides={"vae": {"latent_dim": 6}})
     assert not hasattr(method, "drm") and method.latent_dim == 6
     assert method.rem.net.net[0].in_features == 3 * 6  # REM, on the VAE latents
-    images = _squares(24, seed=5)
+    images = squares(24, seed=5)
     method.fit_representation(images, 3, np.random.default_rng(0))
     metrics = method.finish_representation(images)
     assert metrics["vae/mse"] > 0 and method.frozen and not any(p.requires_grad for p in method.vae.parameters())

@@ -9,7 +9,6 @@ image's latent for the whole episode (no subgoals).
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import numpy as np
 import pytest
@@ -19,26 +18,14 @@ import yaml
 from baselines.rig import RIG
 from baselines.vae import VAE, VAEConfig
 from replan.cli import main
-from replan.config import BUDGETS, ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
+from replan.config import ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
 from replan.drm import images_to_tensor
 from replan.her import HERConfig, HERReplayBuffer
 from replan.method import EnvSpec
-from replan.train import evaluation_seeds, make_method, run_episodes
-from sims.goal_env import start_distances
-from sims.tasks import load_task
+from replan.train import make_method, run_episodes
+from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
-
-SPEC = EnvSpec(image_size=64, action_dim=4, horizon=12, n_objects=1)
-
-
-def _squares(n: int, seed: int, size: int = 64) -> np.ndarray:
-    """Grey images, each with a red 16 px square somewhere: a scene with one moving thing."""
-    rng = np.random.default_rng(seed)
-    images = np.full((n, size, size, 3), 200, dtype=np.uint8)
-    for i, (x, y) in enumerate(rng.integers(0, size - 16, size=(n, 2))):
-        images[i, y: y + 16, x: x + 16] = (255, 0, 0)
-    return images
 
 
 def _rig(config: RunConfig | None = None, spec: EnvSpec = SPEC, seed: int = 0) -> RIG:
@@ -49,31 +36,20 @@ def _rig(config: RunConfig | None = None, spec: EnvSpec = SPEC, seed: int = 0) -
 @pytest.mark.slow
 @pytest.mark.parametrize("sim", ["pybullet", "sapien"])
 def test_rig_smoke_run_trains_and_evaluates(tmp_path, sim, capsys):
-    out = tmp_path / "run"
-    assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--method", "rig", "--out", str(out),
-                 "--no-progress"]) == 0
-    result = json.loads((out / "eval.json").read_text())
-    assert result["method"] == "rig" and result["goals"] == BUDGETS["smoke"].eval_goals
-    assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
-    assert result["start_distances"] == pytest.approx(start_distances(load_task("push"), result["seeds"]), abs=1e-6)
-    assert result["representation"]["vae/mse"] > 0 and result["representation"]["vae/latent_std"] > 0
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == [1, 2] and "losses/qf1_loss" in rows[-1]
-    assert yaml.safe_load((out / "config.yaml").read_text())["vae"]["latent_dim"] == 4
-    assert "rig" in capsys.readouterr().out
-    scores = json.loads((out / "diagnose.json").read_text())
-    assert scores["reconstruction_mse"] > 0 and scores["object_position_error_m"] >= 0
-    assert (out / "figures" / "vae_reconstruction.png").is_file()
-    (out / "diagnose.json").unlink()
-    assert main(["diagnose", str(out), "--episodes", "2"]) == 0  # re-measures a finished RIG run
-    assert (out / "diagnose.json").is_file()
+    run = smoke_run(tmp_path, "rig", sim, capsys)
+    assert run.result["representation"]["vae/mse"] > 0 and run.result["representation"]["vae/latent_std"] > 0
+    assert "losses/qf1_loss" in run.rows[-1] and run.config["vae"]["latent_dim"] == 4
+    assert run.scores["reconstruction_mse"] > 0 and run.scores["object_position_error_m"] >= 0
+    assert (run.out / "figures" / "vae_reconstruction.png").is_file()
+    (run.out / "diagnose.json").unlink()
+    assert main(["diagnose", str(run.out), "--episodes", "2"]) == 0  # re-measures a finished RIG run
+    assert (run.out / "diagnose.json").is_file()
 
 
 # --- the VAE -----------------------------------------------------------------------------------
 def test_vae_reconstruction_loss_falls_on_synthetic_images():
     torch.manual_seed(0)
-    images = _squares(32, seed=0)
+    images = squares(32, seed=0)
     vae = VAE(VAEConfig())
     optimizer = vae.optimizer()
     before = vae.evaluate(images)
@@ -90,7 +66,7 @@ def test_vae_reconstruction_loss_falls_on_synthetic_images():
 
 def test_vae_builds_at_128_px_and_encodes_to_the_posterior_mean():
     vae = VAE(VAEConfig(image_size=128, latent_dim=3))
-    images = _squares(3, seed=1, size=128)
+    images = squares(3, seed=1, size=128)
     z = vae.encode_images(images)
     assert z.shape == (3, 3) and z.dtype == np.float32
     with torch.no_grad():
@@ -135,36 +111,10 @@ def test_rig_generated_goals_come_from_the_prior_and_reach_td3(monkeypatch):
         np.testing.assert_allclose(b["reward"].numpy(), expected, rtol=1e-5)
 
 
-class _FakeEnvs:
-    """The vector-env surface ``run_episodes`` uses: images that change every step, one goal image."""
-
-    def __init__(self, n: int, horizon: int):
-        self.n, self.horizon, self.t = n, horizon, 0
-        self.frames = _squares(horizon + 1, seed=2)
-
-    def _obs(self):
-        return {"observation": np.repeat(self.frames[self.t][None], self.n, axis=0)}
-
-    def _info(self):
-        return {"is_success": np.zeros(self.n, bool), "object_goal_distance": np.full(self.n, 0.1)}
-
-    def reset(self, seed):
-        self.t = 0
-        return self._obs(), self._info()
-
-    def get_attr(self, name):
-        assert name == "goal_image"
-        return [_squares(1, seed=3)[0]] * self.n
-
-    def step(self, action):
-        self.t += 1
-        return self._obs(), np.zeros(self.n), np.zeros(self.n, bool), np.zeros(self.n, bool), self._info()
-
-
 @pytest.mark.parametrize("explore", [True, False])
 def test_rig_policy_goal_is_the_goal_latent_for_the_whole_episode(explore):
     rig = _rig()
-    envs = _FakeEnvs(2, SPEC.horizon)
+    envs = FakeEnvs(2, SPEC.horizon)
     ep = run_episodes(envs, rig, [0, 1], SPEC.horizon, explore=explore, random_actions=False, random_action_p=0.0,
                       rng=np.random.default_rng(0))
     z_goal = rig.encode(np.stack(envs.get_attr("goal_image")))
@@ -190,7 +140,7 @@ def test_rig_is_registered_and_its_vae_config_round_trips():
 
 def test_rig_state_dict_restores_the_method():
     rig = _rig(seed=0)
-    images = _squares(16, seed=4)
+    images = squares(16, seed=4)
     rig.fit_representation(images, 2, np.random.default_rng(0))
     rig.finish_representation(images)
     assert rig.frozen and rig.exploration_latents.shape == (16, rig.latent_dim)

@@ -12,8 +12,6 @@ losses recorded before the option existed).
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 import torch
@@ -21,16 +19,14 @@ import yaml
 
 from baselines.drgrl import DRGRL, DRGRLConfig, recombined_goals, slot_latent
 from replan.cli import main
-from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from replan.config import ConfigError, build_config, config_from_dict, config_to_yaml
 from replan.drm import DRM, DRMConfig, images_to_tensor
 from replan.her import HERConfig, HERReplayBuffer
-from replan.method import EnvSpec
-from replan.train import evaluation_seeds, make_method, run_episodes
-from tests.test_baselines import _FakeEnvs, _squares
+from replan.train import make_method, run_episodes
+from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
 
-SPEC = EnvSpec(image_size=64, action_dim=4, horizon=12, n_objects=1)
 SMALL_DRM = dict(image_size=32, cell_px=16, glimpse_px=8)  # 2 x 2 cells: fast
 
 
@@ -42,21 +38,12 @@ def _drgrl(seed: int = 0, overrides: dict | None = None) -> DRGRL:
 @pytest.mark.slow
 @pytest.mark.parametrize("sim", ["pybullet", "sapien"])
 def test_drgrl_smoke_run_trains_and_evaluates(tmp_path, sim, capsys):
-    out = tmp_path / "run"
-    assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--method", "dr-grl", "--out", str(out),
-                 "--no-progress"]) == 0
-    result = json.loads((out / "eval.json").read_text())
-    assert result["method"] == "dr-grl" and result["goals"] == BUDGETS["smoke"].eval_goals
-    assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
-    representation = result["representation"]
+    run = smoke_run(tmp_path, "dr-grl", sim, capsys)
+    out, rows, config, scores = run.out, run.rows, run.config, run.scores
+    representation = run.result["representation"]
     assert "drgrl/slots_from_present" in representation and "drm/robot_fraction" not in representation
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == [1, 2] and "losses/qf1_loss" in rows[-1]
-    config = yaml.safe_load((out / "config.yaml").read_text())
+    assert "losses/qf1_loss" in rows[-1]
     assert config["drm"]["robot_branch"] is False and config["drgrl"]["reward_norm"] == "l2"
-    assert "dr-grl" in capsys.readouterr().out
-    scores = json.loads((out / "diagnose.json").read_text())
     assert "robot_iou" not in scores  # no robot mask to score
     assert 0.0 <= scores["foreground_iou"] <= 1.0 and scores["reconstruction_mse"] > 0
     assert scores["object_position_error_m"] >= 0 and 0.0 <= scores["object_cell_hit_rate"] <= 1.0
@@ -73,7 +60,7 @@ def test_drm_without_robot_branch_mixes_only_background_and_object_cells():
     torch.manual_seed(0)
     drm = DRM(DRMConfig(**SMALL_DRM, robot_branch=False))
     assert not [name for name, _ in drm.named_parameters() if name.startswith("ro_")]
-    images = images_to_tensor(_squares(4, seed=0, size=32))
+    images = images_to_tensor(squares(4, seed=0, size=32))
     drm.eval()
     with torch.no_grad():
         out = drm(images, sample=False)
@@ -210,7 +197,7 @@ def test_encode_reads_only_the_object_cells(monkeypatch):
         return logit, where, what
 
     monkeypatch.setattr(method.drm, "_cells", cells)
-    images = _squares(2, seed=0)
+    images = squares(2, seed=0)
     z = method.encode(images)
     np.testing.assert_array_equal(z[0], z[1])  # different images, same cells: nothing else enters
     np.testing.assert_allclose(z[0, :3], [0.25 / 1.001, -0.5 / 1.001, 1.0], rtol=1e-5)
@@ -234,7 +221,7 @@ def test_slot_prototypes_are_fitted_on_present_cells_largest_first(monkeypatch):
         return logit, torch.zeros(B, n, 4), what
 
     monkeypatch.setattr(method.drm, "_cells", cells)
-    metrics = method.fit_slots(_squares(10, seed=1))
+    metrics = method.fit_slots(squares(10, seed=1))
     assert metrics == {"drgrl/slots_from_present": 1.0, "drgrl/present_cells_per_image": 4.0}
     np.testing.assert_allclose(method.prototypes[0].numpy(), 5.0, atol=0.1)  # the larger class first
     np.testing.assert_allclose(method.prototypes[1].numpy(), -5.0, atol=0.1)  # the absent cells' ~0 is no slot
@@ -299,13 +286,13 @@ def test_no_planner_and_the_policy_pursues_the_goal_latent_all_episode(monkeypat
 
     monkeypatch.setattr(replan.planner.CEMPlanner, "__init__", no_planner)
     method = _drgrl()
-    frames = _squares(20, seed=5)
+    frames = squares(20, seed=5)
     method.finish_representation(frames)
     conditioned = []
     select = method.td3.select_action
     monkeypatch.setattr(method.td3, "select_action",
                         lambda z, g, rng=None: conditioned.append(np.array(g)) or select(z, g, rng))
-    envs = _FakeEnvs(2, SPEC.horizon)
+    envs = FakeEnvs(2, SPEC.horizon)
     ep = run_episodes(envs, method, [0, 1], SPEC.horizon, explore=explore, random_actions=False, random_action_p=0.0,
                       rng=np.random.default_rng(0))
     z_goal = method.encode(np.stack(envs.get_attr("goal_image")))
@@ -322,7 +309,7 @@ def test_consistency_survives_a_latent_that_never_moves(monkeypatch, tmp_path):
     import replan.consistency
 
     method = _drgrl()
-    sweep = (_squares(6, seed=0), np.random.default_rng(0).uniform(size=(6, 2)))
+    sweep = (squares(6, seed=0), np.random.default_rng(0).uniform(size=(6, 2)))
     monkeypatch.setattr(replan.consistency, "object_sweep", lambda env, seed, n: sweep)
     monkeypatch.setattr(replan.consistency, "robot_sweep", lambda env, seed, n: sweep)
     monkeypatch.setattr(method, "encode", lambda images: np.zeros((len(images), method.latent_dim), np.float32))
@@ -348,7 +335,7 @@ def test_drgrl_is_registered_and_its_config_round_trips():
 
 def test_drgrl_state_dict_restores_the_method():
     method = _drgrl(seed=0)
-    images = _squares(16, seed=4)
+    images = squares(16, seed=4)
     method.fit_representation(images, 2, np.random.default_rng(0))
     method.finish_representation(images)
     assert method.frozen and not any(p.requires_grad for p in method.drm.parameters())

@@ -10,7 +10,6 @@ and pi_H is trained towards the subgoal that minimises D(s, s_g, g).
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import numpy as np
 import pytest
@@ -20,11 +19,10 @@ import yaml
 from baselines.leap import LEAP, LEAPConfig, LEAPPlanner, log_prior
 from baselines.ris import RIS, RISAgent, RISConfig
 from baselines.tdm import TDM
-from replan.cli import main
 from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
 from replan.her import HERConfig, HERReplayBuffer
-from replan.train import evaluation_seeds, make_method, run_episodes
-from tests.test_baselines import SPEC, _FakeEnvs, _squares
+from replan.train import make_method, run_episodes
+from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
 
@@ -36,7 +34,7 @@ def _method(name: str, overrides: dict | None = None, spec=SPEC, seed: int = 0):
 
 
 def _episode(method, n: int = 2, explore: bool = True, horizon: int = SPEC.horizon):
-    envs = _FakeEnvs(n, horizon)
+    envs = FakeEnvs(n, horizon)
     return run_episodes(envs, method, list(range(n)), horizon, explore=explore, random_actions=False,
                         random_action_p=0.0, rng=np.random.default_rng(0))
 
@@ -54,19 +52,9 @@ def _buffer(method, ep, her: HERConfig | None = None) -> HERReplayBuffer:
 @pytest.mark.parametrize("sim", ["pybullet", "sapien"])
 @pytest.mark.parametrize("method", ["leap", "ris"])
 def test_leap_and_ris_smoke_runs_train_and_evaluate(tmp_path, method, sim, capsys):
-    out = tmp_path / "run"
-    assert main(["--task", "push", "--sim", sim, "--budget", "smoke", "--method", method, "--out", str(out),
-                 "--no-progress"]) == 0
-    result = json.loads((out / "eval.json").read_text())
-    assert result["method"] == method and result["goals"] == BUDGETS["smoke"].eval_goals
-    assert result["seeds"] == evaluation_seeds(0, BUDGETS["smoke"].eval_goals)
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
-    assert result["representation"]["vae/mse"] > 0
-    assert method in capsys.readouterr().out
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == [1, 2]
-    config = yaml.safe_load((out / "config.yaml").read_text())
-    scores = json.loads((out / "diagnose.json").read_text())
+    run = smoke_run(tmp_path, method, sim, capsys)
+    out, rows, config, scores = run.out, run.rows, run.config, run.scores
+    assert run.result["representation"]["vae/mse"] > 0
     assert scores["reconstruction_mse"] > 0 and scores["policy_episodes"] == 1
     if method == "leap":
         assert config["vae"]["latent_dim"] == 16 and config["leap"]["population"] == 1000
@@ -231,7 +219,7 @@ def test_leap_trains_tdm_and_policy_on_latent_rewards_and_restores(monkeypatch):
     restored.load_state_dict(method.state_dict())
     z = ep.latents[0]
     np.testing.assert_array_equal(restored.subgoal_value(z[0], z), method.subgoal_value(z[0], z))
-    np.testing.assert_array_equal(restored.encode(_squares(2, 0)), method.encode(_squares(2, 0)))
+    np.testing.assert_array_equal(restored.encode(squares(2, 0)), method.encode(squares(2, 0)))
 
 
 # --- RIS -------------------------------------------------------------------------------------------
@@ -337,7 +325,7 @@ def test_ris_high_level_policy_learns_the_subgoal_that_minimises_d(monkeypatch):
 def test_ris_trains_on_relabelled_batches_and_buffer_subgoals_and_restores(monkeypatch):
     method = _method("ris")
     ep = _episode(method)
-    z_goal = method.encode(np.stack(_FakeEnvs(2, SPEC.horizon).get_attr("goal_image")))
+    z_goal = method.encode(np.stack(FakeEnvs(2, SPEC.horizon).get_attr("goal_image")))
     np.testing.assert_array_equal(ep.goals, np.broadcast_to(z_goal[:, None], ep.goals.shape))  # acts on the goal
     z = ep.latents[:, 0]
     np.testing.assert_array_equal(method.act(z, 0, False, None)[0], method.act(z, 0, False, None)[0])
