@@ -47,7 +47,7 @@ from baselines.tdm import TDM, max_tau_for
 from baselines.vae import VAE
 from replan.agent import REPlan
 from replan.config import ConfigError, RunConfig
-from replan.diagnose import POLICY_EPISODES, policy_rollouts
+from replan.diagnose import POLICY_EPISODES, rem_scores
 from replan.method import EnvSpec, freeze
 
 
@@ -102,9 +102,8 @@ class REPlanNoDRM(REPlan):
     def diagnose(self, envs, config, images, figures):
         """RIG's VAE measurements, then REM's pair accuracy on fresh episodes of the trained policy."""
         scores = vae_diagnostics(self.vae, self.spec.n_objects, envs, config, figures)
-        rollouts, rng = policy_rollouts(self, envs, DIAGNOSE_SEED + 1, min(POLICY_EPISODES, config.budget.diagnose_episodes))
-        scores["rem_accuracy_heldout"] = self.rem.accuracy(np.concatenate([r.latents for r in rollouts]), rng)
-        scores["policy_episodes"] = len(rollouts)
+        episodes = min(POLICY_EPISODES, config.budget.diagnose_episodes)
+        scores.update(rem_scores(self, envs, config, DIAGNOSE_SEED + 1, episodes)[0], policy_episodes=episodes)
         return scores
 
     # -- checkpoints ------------------------------------------------------------------------------

@@ -20,7 +20,9 @@ DRM, on held-out random-exploration images:
 Consistency with the physical state (Fig. 5) and REM's heatmap (Fig. 6): ``replan/consistency.py``.
 
 REM and the planner, on fresh episodes of the trained policy: REM's pair accuracy (positives
-within k steps, negatives beyond 2k, as it was trained) and the subgoals of one episode (Fig. 3).
+within k steps, negatives beyond 2k, as it was trained) and the share of pairs it calls reachable,
+the same accuracy on fresh episodes of the policy acting as in training (exploration noise and
+random actions: the distribution REM learns from), and the subgoals of one episode (Fig. 3).
 """
 from __future__ import annotations
 
@@ -42,6 +44,8 @@ SCORE_NAMES = {
     "object_distance_spearman": "latent vs physical distance, object sweep (Fig. 5)",
     "robot_distance_spearman": "latent vs physical distance, robot sweep (Fig. 5)",
     "rem_accuracy_heldout": "REM pair accuracy, fresh policy episodes (target >= 0.85)",
+    "rem_heldout_positive_rate": "the share of those pairs REM calls reachable (0 or 1: it tells none apart)",
+    "rem_accuracy_heldout_exploring": "REM pair accuracy, fresh episodes of the policy acting as in training",
     "reward_l1_robot_part": "L1 latent distance between seen states: the robot's part",
     "reward_l1_object_part": "... and the objects' part",
 }
@@ -178,28 +182,46 @@ def consistency_scores(method, env, seed: int, n: int, figures, reachability=Non
     return scores
 
 
-def policy_rollouts(method, envs, seed: int, episodes: int):
-    """Fresh evaluation-mode episodes of the trained policy on seeds the run never trained or
-    evaluated on, the first one recorded; and the generator that drove them."""
+def policy_rollouts(method, envs, seed: int, episodes: int, explore: bool = False, random_action_p: float = 0.0):
+    """Fresh episodes of the trained policy on seeds the run never trained or evaluated on, the
+    first one recorded; and the generator that drove them. Evaluation mode by default; with
+    ``explore`` (and the run's ``random_action_p``) the policy acts as it did while training."""
     from replan.train import run_episodes
 
     rng = np.random.default_rng(seed)
     horizon = envs.envs[0].unwrapped.scene.horizon
     with method.seeded_acting(seed):
-        rollouts = [run_episodes(envs, method, [seed + e], horizon, explore=False, random_actions=False,
-                                 random_action_p=0.0, rng=rng, record=e == 0) for e in range(episodes)]
+        rollouts = [run_episodes(envs, method, [seed + e], horizon, explore=explore, random_actions=False,
+                                 random_action_p=random_action_p, rng=rng, record=e == 0) for e in range(episodes)]
     return rollouts, rng
 
 
-def policy_scores(method, envs, seed: int, episodes: int, images: np.ndarray, figures) -> dict[str, float]:
-    """On fresh episodes of the current policy: REM's pair accuracy (held out: REM never saw them;
-    when the method has a REM), and the planner's subgoals of the first episode (``subgoals.png``, Fig. 3)."""
+def rem_scores(method, envs, config, seed: int, episodes: int) -> tuple[dict[str, float], list]:
+    """REM's pair accuracy on fresh episodes it never saw: of the evaluation-mode policy (which the
+    planner serves; a policy that stands still gives pairs no REM can tell apart), with the share
+    of pairs REM calls reachable, and of the policy acting as in training (the pairs REM learns
+    from). Also returns the evaluation-mode rollouts."""
+    rollouts, rng = policy_rollouts(method, envs, seed, episodes)
+    heldout = method.rem.pair_scores(np.concatenate([r.latents for r in rollouts]), rng)
+    exploring, rng = policy_rollouts(method, envs, seed + episodes, episodes, explore=True,
+                                     random_action_p=config.random_action_p)
+    scores = {"rem_accuracy_heldout": heldout["accuracy"], "rem_heldout_positive_rate": heldout["positive_rate"],
+              "rem_accuracy_heldout_exploring": method.rem.accuracy(np.concatenate([r.latents for r in exploring]), rng)}
+    return scores, rollouts
+
+
+def policy_scores(method, envs, config, seed: int, episodes: int, images: np.ndarray, figures) -> dict[str, float]:
+    """On fresh episodes of the current policy: REM's pair accuracies (``rem_scores``; when the
+    method has a REM), and the planner's subgoals of the first episode (``subgoals.png``, Fig. 3)."""
     from replan.figures import subgoal_sequence
 
-    rollouts, rng = policy_rollouts(method, envs, seed, episodes)
     scores = {"policy_episodes": episodes}
     if getattr(method, "rem", None) is not None:
-        scores["rem_accuracy_heldout"] = method.rem.accuracy(np.concatenate([r.latents for r in rollouts]), rng)
+        rem, rollouts = rem_scores(method, envs, config, seed, episodes)
+        scores.update(rem)
+    else:
+        rollouts, _ = policy_rollouts(method, envs, seed, episodes)
+    rng = np.random.default_rng(seed)
     sample = images[rng.choice(len(images), size=min(len(images), 2000), replace=False)]
     subgoal_sequence(method, rollouts[0], sample, method.encode(sample), figures / "subgoals.png")
     return scores
@@ -219,7 +241,7 @@ def replan_diagnostics(method, envs, config, images: np.ndarray, figures, seed: 
     pick = np.linspace(0, len(data["images"]) - 1, 4).astype(int)
     drm_decomposition(method.drm, data["images"][pick], figures / "drm_decomposition_heldout.png")
     scores.update(consistency_scores(method, env, seed, budget.diagnose_grid, figures, reachability, metric))
-    scores.update(policy_scores(method, envs, seed + 1, min(POLICY_EPISODES, budget.diagnose_episodes), images,
+    scores.update(policy_scores(method, envs, config, seed + 1, min(POLICY_EPISODES, budget.diagnose_episodes), images,
                                 figures))
     scores.update(reward_composition(method.pool, method.config.drm.z_ro_mask, np.random.default_rng(seed)))
     return scores

@@ -106,10 +106,15 @@ class REM:
         return {"losses/rem_bce": loss.item(), "charts/rem_train_accuracy": accuracy}
 
     @torch.no_grad()
-    def accuracy(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> float:
+    def pair_scores(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> dict[str, float]:
+        """On ``n`` balanced pairs of ``trajectories``: the accuracy, and the share REM calls reachable
+        (0 or 1 means it tells none of these pairs apart, and the accuracy is 0.5 by construction)."""
         zi, zj, y = sample_pairs(trajectories, n, self.k, self.config.negative_factor, rng)
-        p = self.reachability(zi, zj)
-        return float(((p > 0.5) == (y > 0.5)).mean())
+        reachable = self.reachability(zi, zj) > 0.5
+        return {"accuracy": float((reachable == (y > 0.5)).mean()), "positive_rate": float(reachable.mean())}
+
+    def accuracy(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> float:
+        return self.pair_scores(trajectories, rng, n)["accuracy"]
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(), "k": self.k}

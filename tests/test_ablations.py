@@ -75,6 +75,7 @@ def test_ablation_smoke_run_trains_and_evaluates(tmp_path, method, sim, capsys, 
         assert result["representation"]["vae/mse"] > 0 and "charts/rem_accuracy_heldout" in rows[-1]
         assert rows[-1]["train/bonus_mean"] != 0.0  # the curiosity module is still there
         assert scores["reconstruction_mse"] > 0 and 0.0 <= scores["rem_accuracy_heldout"] <= 1.0
+        assert 0.0 <= scores["rem_heldout_positive_rate"] <= 1.0 and 0.0 <= scores["rem_accuracy_heldout_exploring"] <= 1.0
         assert (figures / "vae_reconstruction.png").is_file() and not (figures / "drm_decomposition.png").exists()
     else:
         assert config["curiosity_enabled"] is False

@@ -140,6 +140,14 @@ def test_rem_learns_reachability_on_trajectories():
     accuracy = rem.accuracy(_drifting_walks(rng, 100), rng)
     assert accuracy > 0.85, f"held-out pair accuracy {accuracy:.3f}"
 
+    # a policy that stands still: every pair is the same two latents, so REM gives every pair the
+    # same answer, which its positive rate shows (0 or 1), and the accuracy is 0.5 by construction
+    still = np.repeat(_drifting_walks(rng, 4)[:, :1], 101, axis=1)
+    scores = rem.pair_scores(still, rng)
+    assert scores["positive_rate"] in (0.0, 1.0) and scores["accuracy"] == 0.5
+    moving = rem.pair_scores(_drifting_walks(rng, 100), rng)
+    assert 0.3 < moving["positive_rate"] < 0.7 and moving["accuracy"] > 0.85
+
 
 # --- HER ---------------------------------------------------------------------------------------
 def _episode(T, goal_value):

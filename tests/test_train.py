@@ -57,7 +57,8 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     assert "replan" in table and "push" in table and sim in table
 
     scores = json.loads((out / "diagnose.json").read_text())
-    for key in ("robot_iou", "object_iou", "object_cell_hit_rate", "rem_accuracy_heldout"):
+    for key in ("robot_iou", "object_iou", "object_cell_hit_rate", "rem_accuracy_heldout", "rem_heldout_positive_rate",
+                "rem_accuracy_heldout_exploring"):
         assert 0.0 <= scores[key] <= 1.0, key
     for key in ("object_distance_spearman", "robot_distance_spearman"):
         assert -1.0 <= scores[key] <= 1.0, key
