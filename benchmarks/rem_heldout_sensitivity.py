@@ -20,6 +20,7 @@ Measured lines are in ``benchmarks/results/rem_heldout_sensitivity/``.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 
@@ -43,7 +44,8 @@ def main() -> None:
     if getattr(method, "rem", None) is None:
         raise SystemExit(f"{args.run}: method {config.method!r} has no REM to score")
     envs = make_envs(dataclasses.replace(config, num_envs=1), scene)
-    original = {name: p.detach().clone() for name, p in method.td3.actor.named_parameters()}
+    actor = method.td3.actor
+    original = copy.deepcopy(actor.state_dict())
 
     def measure(label: str, seed: int, **extra) -> None:
         scores, _ = rem_scores(method, envs, config, seed, POLICY_EPISODES)
@@ -54,12 +56,10 @@ def main() -> None:
         for draw in range(args.draws):
             generator = torch.Generator().manual_seed(draw)
             with torch.no_grad():
-                for name, p in method.td3.actor.named_parameters():
+                for name, p in actor.named_parameters():
                     p.copy_(original[name] * (1 + args.eps * torch.randn(p.shape, generator=generator)))
             measure("actor perturbed", DIAGNOSE_POLICY_SEED, eps=args.eps, draw=draw)
-        with torch.no_grad():
-            for name, p in method.td3.actor.named_parameters():
-                p.copy_(original[name])
+        actor.load_state_dict(original)
         for k in range(1, args.seeds + 1):
             measure("other episode seed", DIAGNOSE_POLICY_SEED + 1000 * k)
     finally:
