@@ -149,7 +149,10 @@ def test_no_drm_has_no_drm_and_its_latents_are_the_vae_means(monkeypatch):
     np.testing.assert_array_equal(method.encode(images), method.vae.encode_images(images))
 
     envs, ep = _episode(method)
-    np.testing.assert_array_equal(ep.latents[0], method.vae.encode_images(envs.frames))
+    # an episode encodes each step's frames, one per environment, as a batch: encode them the same way
+    # (batched matrix products round differently from frame to frame on some CPUs)
+    per_step = np.stack([method.vae.encode_images(np.repeat(frame[None], envs.n, axis=0))[0] for frame in envs.frames])
+    np.testing.assert_array_equal(ep.latents[0], per_step)
     assert ep.bonus[:, 0] == pytest.approx(method.config.curiosity.beta)  # curiosity unchanged
     planned = ep.goals[0, :3 * method.segment]  # subgoals come from the pool, as REPlan's
     assert all(any(np.array_equal(g, p) for p in method.pool) for g in planned[:: method.segment])

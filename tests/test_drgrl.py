@@ -23,6 +23,7 @@ from replan.config import ConfigError, build_config, config_from_dict, config_to
 from replan.drm import DRM, DRMConfig, images_to_tensor
 from replan.her import HERConfig, HERReplayBuffer
 from replan.train import make_method, run_episodes
+from tests.golden.regenerate import UNRECORDED_MACHINE, machine_kind
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
@@ -99,17 +100,32 @@ def _golden_squares(n: int, seed: int, size: int) -> np.ndarray:
     return images
 
 
-# recorded with replan/drm.py before robot_branch existed (seed 0, 4 steps, 32 px, 2 x 2 cells)
-GOLDEN_LOSSES = [
-    {"loss": 443.37701416015625, "log_likelihood": -422.6446533203125, "kl_robot": 2.8378500938415527,
-     "loss_inter": 17.706764221191406, "kl_where": 235.3078155517578},
-    {"loss": -328.3898010253906, "log_likelihood": 338.6919250488281, "kl_robot": 6.49214506149292,
-     "loss_inter": 1.3901525735855103, "kl_where": 310.9066162109375},
-    {"loss": -756.55908203125, "log_likelihood": 770.3947143554688, "kl_robot": 10.631858825683594,
-     "loss_inter": 0.9013853669166565, "kl_where": 328.93402099609375},
-    {"loss": -1006.7030029296875, "log_likelihood": 1025.1943359375, "kl_robot": 14.994155883789062,
-     "loss_inter": 0.5853610038757324, "kl_where": 323.4744873046875},
-]
+# recorded with replan/drm.py before robot_branch existed (commit cacc239; seed 0, 4 steps, 32 px,
+# 2 x 2 cells, 1 torch thread), once per kind of machine: the updates' rounding differs between CPUs
+# and compounds, so that by step 4 loss_inter is 0.585 on the machine of the first recording and 0.541
+# on an AMD EPYC with AVX2. The test passes when the default DRM reproduces one kind's losses.
+GOLDEN_LOSSES = {
+    UNRECORDED_MACHINE: [
+        {"loss": 443.37701416015625, "log_likelihood": -422.6446533203125, "kl_robot": 2.8378500938415527,
+         "loss_inter": 17.706764221191406, "kl_where": 235.3078155517578},
+        {"loss": -328.3898010253906, "log_likelihood": 338.6919250488281, "kl_robot": 6.49214506149292,
+         "loss_inter": 1.3901525735855103, "kl_where": 310.9066162109375},
+        {"loss": -756.55908203125, "log_likelihood": 770.3947143554688, "kl_robot": 10.631858825683594,
+         "loss_inter": 0.9013853669166565, "kl_where": 328.93402099609375},
+        {"loss": -1006.7030029296875, "log_likelihood": 1025.1943359375, "kl_robot": 14.994155883789062,
+         "loss_inter": 0.5853610038757324, "kl_where": 323.4744873046875},
+    ],
+    "x86_64-AuthenticAMD-avx2": [
+        {"loss": 443.3770751953125, "log_likelihood": -422.64471435546875, "kl_robot": 2.8378498554229736,
+         "loss_inter": 17.70676612854004, "kl_where": 235.3078155517578},
+        {"loss": -328.3846435546875, "log_likelihood": 338.6868896484375, "kl_robot": 6.4921464920043945,
+         "loss_inter": 1.3902817964553833, "kl_where": 310.9071044921875},
+        {"loss": -757.0455322265625, "log_likelihood": 770.86279296875, "kl_robot": 10.631719589233398,
+         "loss_inter": 0.8832381367683411, "kl_where": 328.91571044921875},
+        {"loss": -1009.2732543945312, "log_likelihood": 1027.6910400390625, "kl_robot": 14.985932350158691,
+         "loss_inter": 0.5407609939575195, "kl_where": 316.7289123535156},
+    ],
+}
 
 
 def test_default_drm_is_unchanged_by_the_robot_branch_option():
@@ -124,10 +140,18 @@ def test_default_drm_is_unchanged_by_the_robot_branch_option():
     optimizers = drm.optimizers()
     images = images_to_tensor(_golden_squares(8, 0, 32))
     drm.init_background(images)
-    for step, golden in enumerate(GOLDEN_LOSSES):
-        metrics = drm.train_step(images, optimizers)
-        for name, value in golden.items():
-            assert metrics[f"drm/{name}"] == pytest.approx(value, rel=1e-4), f"step {step}: {name}"
+    losses = [drm.train_step(images, optimizers) for _ in range(4)]
+
+    def first_difference(golden: list[dict]) -> str | None:
+        for step, (recorded, metrics) in enumerate(zip(golden, losses)):
+            for name, value in recorded.items():
+                if metrics[f"drm/{name}"] != pytest.approx(value, rel=1e-4):
+                    return f"step {step}: {name} {metrics[f'drm/{name}']} vs {value}"
+        return None
+
+    differences = {machine: first_difference(golden) for machine, golden in GOLDEN_LOSSES.items()}
+    assert None in differences.values(), (
+        f"the default DRM reproduces no machine kind's recorded losses (this is {machine_kind()}): {differences}")
 
 
 # --- the latent: appearance slots of object cells -----------------------------------------------

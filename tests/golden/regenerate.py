@@ -1,14 +1,21 @@
-"""Golden rollouts: one fixed episode per (task, simulator), stored per simulator version.
+"""Golden rollouts: one fixed episode per (task, simulator), stored per simulator version and machine kind.
 
     .venv/bin/python -m tests.golden.regenerate                      # every task, both simulators
     .venv/bin/python -m tests.golden.regenerate --task push --sim sapien
 
-Each file ``tests/golden/<sim>/<sim version>/<task>.json`` holds a fixed seed's episode under a
-fixed, seeded action sequence (:func:`golden_actions`): every object's pose and the end effector's position at every
-step, and the per-channel mean and standard deviation of the last frame and of the goal image.
-``tests/test_regression_golden.py`` replays the same rollout (the code below, so there is one
-definition of it) and compares. The version folder names the installed simulator, so an upgrade
-finds no folder and fails loudly until someone has looked at the change and regenerated.
+Each file ``tests/golden/<sim>/<sim version>/<machine kind>/<task>.json`` holds a fixed seed's episode
+under a fixed, seeded action sequence (:func:`golden_actions`): every object's pose and the end
+effector's position at every step, and the per-channel mean and standard deviation of the last frame
+and of the goal image. ``tests/test_regression_golden.py`` replays the same rollout (the code below,
+so there is one definition of it) and compares. The version folder names the installed simulator, so
+an upgrade finds no folder and fails loudly until someone has looked at the change and regenerated.
+
+Why a folder per machine kind: on one machine a rollout repeats bit for bit, but once objects touch,
+the last-bit differences between kinds of CPU grow with every contact (PyBullet's ``push`` rollout
+agrees to 0 m until the finger meets the puck, then to 5e-8 m, and ends 3 cm apart on an AMD EPYC
+with AVX2 against the machine the first goldens were made on). No tolerance separates that from a
+changed simulator, so a rollout passes when it reproduces the golden of *some* machine kind, within
+TOLERANCES; a behaviour change reproduces none of them.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import sys
 import tempfile
 from importlib.metadata import version
@@ -27,8 +35,9 @@ GOLDEN_DIR = Path(__file__).resolve().parent
 EPISODE_SEED = 2024
 ACTION_SEED = 7
 N_STEPS = 40
-# Within one simulator version on this machine the rollout is bit-for-bit repeatable; the
-# tolerances leave room for another CPU's floating point, not for behaviour changes.
+# Within one simulator version on one machine the rollout is bit-for-bit repeatable; the tolerances
+# leave room for rounding differences that stay small (contact-free motion, images), not for
+# behaviour changes. Contact-rich rollouts need a golden of their own per machine kind (see above).
 TOLERANCES = {
     "position_m": 1e-4,  # object positions and the end-effector path
     "quaternion": 1e-4,  # object orientations (wxyz, unitless)
@@ -49,35 +58,77 @@ def sim_version(sim: str) -> str:
     raise ValueError(f"unknown simulator {sim!r}")
 
 
-def golden_path(task: str, sim: str, root: Path = GOLDEN_DIR) -> Path:
-    return root / sim / sim_version(sim) / f"{task}.json"
+# The machine kind the goldens first made in this repository came from; its CPU was not recorded.
+UNRECORDED_MACHINE = "x86_64-cpu-not-recorded"
+
+
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields from /proc/cpuinfo (empty where there is none)."""
+    fields: dict[str, str] = {}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return fields
+    for line in text.split("\n\n")[0].splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def machine_kind() -> str:
+    """This machine's kind, for the golden folder: architecture, CPU vendor and widest vector unit,
+    e.g. ``x86_64-AuthenticAMD-avx2``. Only a label for where a golden was made: tests accept any kind's."""
+    info = _cpuinfo()
+    flags = set((info.get("flags") or info.get("Features") or "").split())
+    vendor = info.get("vendor_id") or (f"implementer{info['CPU implementer']}" if "CPU implementer" in info else "unknown")
+    vector = next((f for f in ("avx512f", "avx2", "avx", "sse4_2", "sve", "asimd") if f in flags), "scalar")
+    return f"{platform.machine()}-{vendor}-{vector}"
+
+
+def machine_description() -> dict:
+    """What the ``made_on`` field of a new golden records."""
+    info = _cpuinfo()
+    return {"kind": machine_kind(), "cpu": info.get("model name", "unknown"), "python": platform.python_version()}
+
+
+def version_dir(sim: str, root: Path = GOLDEN_DIR) -> Path:
+    return root / sim / sim_version(sim)
+
+
+def golden_path(task: str, sim: str, root: Path = GOLDEN_DIR, machine: str | None = None) -> Path:
+    """Where the golden of ``task`` made on ``machine`` (default: this machine's kind) lives."""
+    return version_dir(sim, root) / (machine or machine_kind()) / f"{task}.json"
 
 
 class GoldenMissing(LookupError):
     """No usable golden for this task and simulator version; the message says what to run."""
 
 
-def load_golden(task: str, sim: str, root: Path = GOLDEN_DIR) -> dict:
-    """The stored golden of ``task`` for the installed ``sim`` version (raises GoldenMissing)."""
+def load_goldens(task: str, sim: str, root: Path = GOLDEN_DIR) -> dict[str, dict]:
+    """The stored goldens of ``task`` for the installed ``sim`` version, by the machine kind they were
+    made on; goldens of an older version of the task file are left out (raises GoldenMissing if none remain)."""
     from sims.scene import file_sha256
     from sims.tasks import resolve_task
 
-    path = golden_path(task, sim, root)
-    if not path.parent.is_dir():
+    folder = version_dir(sim, root)
+    if not folder.is_dir():
         raise GoldenMissing(
-            f"no golden results for {sim} version {sim_version(sim)} ({path.parent} is missing): the "
+            f"no golden results for {sim} version {sim_version(sim)} ({folder} is missing): the "
             f"simulator was upgraded, or goldens were never made for it. Check what the new version "
             f"changes, then run: {COMMAND} --sim {sim}"
         )
-    if not path.is_file():
-        raise GoldenMissing(f"no golden for task {task!r} in {path.parent}; run: {COMMAND} --task {task} --sim {sim}")
-    golden = json.loads(path.read_text())
-    if golden.get("task_sha256") != file_sha256(resolve_task(task)):
+    paths = sorted(folder.glob(f"*/{task}.json"))
+    if not paths:
+        raise GoldenMissing(f"no golden for task {task!r} in {folder}; run: {COMMAND} --task {task} --sim {sim}")
+    current = file_sha256(resolve_task(task))
+    goldens = {path.parent.name: json.loads(path.read_text()) for path in paths}
+    fresh = {machine: golden for machine, golden in goldens.items() if golden.get("task_sha256") == current}
+    if not fresh:
         raise GoldenMissing(
-            f"{resolve_task(task)} changed since its golden {path} was made; if the change is meant, run: "
-            f"{COMMAND} --task {task}"
+            f"{resolve_task(task)} changed since its goldens ({', '.join(map(str, paths))}) were made; if the "
+            f"change is meant, run: {COMMAND} --task {task}"
         )
-    return golden
+    return fresh
 
 
 def _image_stats(image: np.ndarray) -> dict:
@@ -189,6 +240,12 @@ def compare(golden: dict, result: dict) -> list[str]:
     return problems
 
 
+def reproduced_by(goldens: dict[str, dict], result: dict) -> tuple[str | None, dict[str, list[str]]]:
+    """The machine kind whose golden ``result`` reproduces (None: no kind's), and what differs from each."""
+    problems = {machine: compare(golden, result) for machine, golden in goldens.items()}
+    return next((machine for machine, found in problems.items() if not found), None), problems
+
+
 def write_atomically(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -206,13 +263,20 @@ def write_atomically(path: Path, data: dict) -> None:
 
 
 def regenerate(tasks, simulators, root: Path = GOLDEN_DIR) -> list[Path]:
+    """Write this machine kind's golden of each task, and remove goldens made for an older task file
+    (they can never pass again, on any machine)."""
     written = []
     for sim in simulators:
         for task in tasks:
             path = golden_path(task, sim, root)
-            write_atomically(path, rollout(task, sim))
+            result = rollout(task, sim)
+            write_atomically(path, {**result, "made_on": machine_description()})
             written.append(path)
             print(f"wrote {path}", flush=True)
+            for other in sorted(version_dir(sim, root).glob(f"*/{task}.json")):
+                if other != path and json.loads(other.read_text()).get("task_sha256") != result["task_sha256"]:
+                    other.unlink()
+                    print(f"removed {other}: made for an older {task} task file", flush=True)
     return written
 
 
