@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
+from replan.machine import machine_description
 from sims.scene import file_sha256
 from sims.vector import resolve_sim_backend
 
@@ -104,6 +105,7 @@ def provenance(task_file: Path, scene, seed: int, sim: str, sim_backend: str = "
         "versions": versions,
         "python": platform.python_version(),
         "machine": f"{platform.machine()} ({os.cpu_count()} cores)",
+        "cpu": machine_description(),  # results repeat bit for bit only on the same kind of machine
         "sim": sim,
         "sim_backend": resolve_sim_backend(sim_backend) if sim == "sapien" else None,
         "dt": scene.physics.dt,

@@ -22,8 +22,9 @@ from replan.cli import main
 from replan.config import ConfigError, build_config, config_from_dict, config_to_yaml
 from replan.drm import DRM, DRMConfig, images_to_tensor
 from replan.her import HERConfig, HERReplayBuffer
+from replan.machine import machine_kind
 from replan.train import make_method, run_episodes
-from tests.golden.regenerate import UNRECORDED_MACHINE, machine_kind
+from tests.golden.regenerate import UNRECORDED_MACHINE
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)

@@ -12,6 +12,7 @@ import json
 import pytest
 
 import tests.golden.regenerate as golden_module
+from replan.machine import machine_kind
 from sims.goal_env import SIMULATORS
 from tests.golden.regenerate import (
     COMMAND,
@@ -19,7 +20,6 @@ from tests.golden.regenerate import (
     compare,
     golden_path,
     load_goldens,
-    machine_kind,
     main,
     reproduced_by,
     rollout,
@@ -109,3 +109,13 @@ def test_regenerate_command_writes_the_same_golden_files(tmp_path):
     new = json.loads(written.read_text())
     assert new["made_on"]["kind"] == machine_kind() == written.parent.name
     assert reproduced_by(load_goldens(task, "pybullet"), new)[0] is not None
+
+
+def test_the_machine_kind_names_architecture_vendor_and_widest_vector_unit():
+    amd = {"vendor_id": "AuthenticAMD", "model name": "AMD EPYC", "flags": "fpu sse4_2 avx fma avx2 bmi2"}
+    assert machine_kind(amd, "x86_64") == "x86_64-AuthenticAMD-avx2"
+    intel = {"vendor_id": "GenuineIntel", "flags": "sse4_2 avx avx2 avx512f avx512bw"}
+    assert machine_kind(intel, "x86_64") == "x86_64-GenuineIntel-avx512f"
+    arm = {"CPU implementer": "0x41", "Features": "fp asimd evtstrm aes"}
+    assert machine_kind(arm, "aarch64") == "aarch64-implementer0x41-asimd"
+    assert machine_kind({}, "riscv64") == "riscv64-unknown-scalar"

@@ -13,6 +13,7 @@ import yaml
 import replan.train as train_module
 from replan.cli import main
 from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from replan.machine import machine_kind
 from replan.run_folder import RunFolder, write_json
 from replan.train import RunError, evaluation_seeds, train
 from sims.goal_env import start_distances
@@ -53,6 +54,7 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     assert rows[-1]["env_steps"] == 2 * BUDGETS["smoke"].horizon
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["sim"] == sim and provenance["versions"]["torch"] and len(provenance["task_file_sha256"]) == 64
+    assert provenance["cpu"]["kind"] == machine_kind()  # results repeat bit for bit only on one kind
     table = capsys.readouterr().out
     assert "replan" in table and "push" in table and sim in table
 

@@ -23,13 +23,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+
+from replan.machine import machine_description, machine_kind
 
 GOLDEN_DIR = Path(__file__).resolve().parent
 EPISODE_SEED = 2024
@@ -60,35 +61,6 @@ def sim_version(sim: str) -> str:
 
 # The machine kind the goldens first made in this repository came from; its CPU was not recorded.
 UNRECORDED_MACHINE = "x86_64-cpu-not-recorded"
-
-
-def _cpuinfo() -> dict[str, str]:
-    """The first processor's fields from /proc/cpuinfo (empty where there is none)."""
-    fields: dict[str, str] = {}
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return fields
-    for line in text.split("\n\n")[0].splitlines():
-        key, _, value = line.partition(":")
-        fields.setdefault(key.strip(), value.strip())
-    return fields
-
-
-def machine_kind() -> str:
-    """This machine's kind, for the golden folder: architecture, CPU vendor and widest vector unit,
-    e.g. ``x86_64-AuthenticAMD-avx2``. Only a label for where a golden was made: tests accept any kind's."""
-    info = _cpuinfo()
-    flags = set((info.get("flags") or info.get("Features") or "").split())
-    vendor = info.get("vendor_id") or (f"implementer{info['CPU implementer']}" if "CPU implementer" in info else "unknown")
-    vector = next((f for f in ("avx512f", "avx2", "avx", "sse4_2", "sve", "asimd") if f in flags), "scalar")
-    return f"{platform.machine()}-{vendor}-{vector}"
-
-
-def machine_description() -> dict:
-    """What the ``made_on`` field of a new golden records."""
-    info = _cpuinfo()
-    return {"kind": machine_kind(), "cpu": info.get("model name", "unknown"), "python": platform.python_version()}
 
 
 def version_dir(sim: str, root: Path = GOLDEN_DIR) -> Path:
@@ -270,7 +242,7 @@ def regenerate(tasks, simulators, root: Path = GOLDEN_DIR) -> list[Path]:
         for task in tasks:
             path = golden_path(task, sim, root)
             result = rollout(task, sim)
-            write_atomically(path, {**result, "made_on": machine_description()})
+            write_atomically(path, {**result, "made_on": {**machine_description(), "python": sys.version.split()[0]}})
             written.append(path)
             print(f"wrote {path}", flush=True)
             for other in sorted(version_dir(sim, root).glob(f"*/{task}.json")):
