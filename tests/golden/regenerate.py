@@ -11,9 +11,9 @@ so there is one definition of it) and compares. The version folder names the ins
 an upgrade finds no folder and fails loudly until someone has looked at the change and regenerated.
 
 Why a folder per machine kind: on one machine a rollout repeats bit for bit, but once objects touch,
-the last-bit differences between kinds of CPU grow with every contact (PyBullet's ``push`` rollout
-agrees to 0 m until the finger meets the puck, then to 5e-8 m, and ends 3 cm apart on an AMD EPYC
-with AVX2 against the machine the first goldens were made on). No tolerance separates that from a
+the last-bit differences between kinds of CPU grow with every contact (on an AMD EPYC with AVX2,
+PyBullet's ``push`` rollout matches the first goldens' machine exactly for 9 steps; at step 10, as
+the finger starts to push the puck, the puck is 8e-9 m off, and at step 30 3.2 cm). No tolerance separates that from a
 changed simulator, so a rollout passes when it reproduces the golden of *some* machine kind, within
 TOLERANCES; a behaviour change reproduces none of them.
 """
