@@ -11,6 +11,8 @@ from __future__ import annotations
 import platform
 from pathlib import Path
 
+import torch
+
 VECTOR_UNITS = ("avx512f", "avx2", "avx", "sse4_2", "sve", "asimd")  # widest first, as /proc/cpuinfo names them
 
 
@@ -38,11 +40,6 @@ def machine_kind(info: dict[str, str] | None = None, architecture: str | None = 
 
 
 def machine_description() -> dict:
-    """The kind, the CPU's model name and torch's CPU kernel level (None without torch)."""
-    try:
-        import torch
-
-        kernels = torch.backends.cpu.get_cpu_capability()
-    except ImportError:
-        kernels = None
-    return {"kind": machine_kind(), "cpu": cpuinfo().get("model name", "unknown"), "torch_cpu_kernels": kernels}
+    """The kind, the CPU's model name and the level of torch's CPU kernels (e.g. ``AVX2``)."""
+    return {"kind": machine_kind(), "cpu": cpuinfo().get("model name", "unknown"),
+            "torch_cpu_kernels": torch.backends.cpu.get_cpu_capability()}
