@@ -60,13 +60,15 @@ def main() -> None:
                         help="start from this training run's DRM instead of a fresh one (its background restarted "
                              "at these images' median); prints a step-0 line first")
     parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE", help="DRMConfig overrides")
+    parser.add_argument("--seed", type=int, default=0, help="torch seed (DRM initialisation and batches)")
+    parser.add_argument("--save", metavar="PATH", help="write the trained DRM (config and state dict) here at the end")
     args = parser.parse_args()
     torch.set_num_threads(1)
     defaults = DRMConfig()
     overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.set)}
     images = np.load(args.exploration)["images"]
     rng = np.random.default_rng(0)
-    torch.manual_seed(0)
+    torch.manual_seed(args.seed)
     held_out = images_to_tensor(images[rng.choice(len(images), 128, replace=False)])
     drm = DRM(dataclasses.replace(defaults, sigma=args.sigma, **overrides))
     optimizers = drm.optimizers()
@@ -87,6 +89,8 @@ def main() -> None:
             "loss": round(metrics["drm/loss"], 1), "kl_what": round(metrics["drm/kl_what"], 1),
             "kl_where": round(metrics["drm/kl_where"], 1),
         }), flush=True)
+    if args.save:
+        torch.save({"config": dataclasses.asdict(drm.config), "state_dict": drm.state_dict()}, args.save)
 
 
 def start_from_run(drm: DRM, run_folder: str, images: np.ndarray) -> None:

@@ -9,7 +9,8 @@ the ``quick`` budget's reinforcement-learning part (read from ``replan.config.BU
 epochs of 2 episodes, the first 3 epochs random, 200 gradient steps per epoch, i.e. 100 per
 episode, an evaluation every 25 epochs) and its 10 evaluation goals of seed 0 (reset with
 ``replan.train.evaluation_seeds(0, 10)``, as ``replan.train.evaluate`` does), so its numbers sit
-beside the README's "Results" rows. Unlike those runs it gets the task's sparse reward from the
+beside the README's "Results" rows; ``--episodes`` and ``--updates-per-episode`` given with it
+replace just that number (the README's 10x-episodes and 4x-updates runs). Unlike those runs it gets the task's sparse reward from the
 true object positions, no exploration or representation stage, and HER's ``future`` goals only
 (k = 4, as below; the runs' generated goals are latents):
 
@@ -328,7 +329,8 @@ def main(argv=None) -> int:
                         help="gradient steps after each episode (default: one per env step)")
     parser.add_argument("--quick-budget", action="store_true",
                         help="the quick budget's RL part and goals (replan.config.BUDGETS['quick']: "
-                             "300 episodes, 6 random, 100 updates each, 10 goals every 50)")
+                             "300 episodes, 6 random, 100 updates each, 10 goals every 50; --episodes and "
+                             "--updates-per-episode replace those numbers only)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--sb3-normalize", choices=("vecnormalize", "none"), default="vecnormalize")
     parser.add_argument("--out", type=Path, default=None,
@@ -339,7 +341,8 @@ def main(argv=None) -> int:
         per_epoch = quick.episodes_per_epoch
         args.episodes = quick.epochs * per_epoch if args.episodes is None else args.episodes
         args.warmup_episodes = quick.random_epochs * per_epoch
-        args.updates_per_episode = quick.policy_updates_per_epoch // per_epoch
+        if args.updates_per_episode is None:
+            args.updates_per_episode = quick.policy_updates_per_epoch // per_epoch
         args.eval_every, args.eval_episodes = quick.eval_every * per_epoch, quick.eval_goals
     elif args.episodes is None:
         args.episodes = 80

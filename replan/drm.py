@@ -113,6 +113,10 @@ class DRMConfig:
     object_kl_warmup_steps: int = 2_000  # the object branch's KL weight grows 0 -> 1 (against what-collapse)
     alpha_warmup_steps: int = 400  # each glimpse opaque over its box: patches learn to draw what they see
     pres_warmup_steps: int = 400  # every cell present (z_pres = 1) so glimpses learn what to draw
+    # boxes held at their cell's centre and the prior's scale in training before this step (0: off;
+    # not in SPACE or the paper): the glimpses cannot leave what they draw badly, and z^where's
+    # posterior waits at its prior, so a cell need not pay ~20 nats of where-KL before it is useful
+    where_warmup_steps: int = 0
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
@@ -322,6 +326,9 @@ class DRM(nn.Module):
         depth_params = self.head_depth(feat).flatten(2).transpose(1, 2)
         depth_mu, depth_s = depth_params[..., :1], F.softplus(depth_params[..., 1:]) + 1e-4
         where = self._where(draw(where_mu, where_s))  # B,N,4
+        if self.training and step < c.where_warmup_steps:
+            held = torch.tensor([c.scale_prior_mean] * 2 + [0.0, 0.0], device=images.device)
+            where = self._where(held.expand_as(where_mu))
         z_depth = draw(depth_mu, depth_s)
         if sample:
             z_pres = RelaxedBernoulli(torch.tensor(tau), logits=pres_logit).rsample()

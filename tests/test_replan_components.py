@@ -217,6 +217,28 @@ def test_drm_mixture_masks_partition_every_pixel_and_the_loss_is_finite():
     assert all(np.isfinite(v) for v in losses.values()), losses
 
 
+def test_where_warmup_holds_every_box_at_its_cell_until_the_step_it_names():
+    """drm.where_warmup_steps: in training before that step every box sits at its cell's centre at the
+    prior's scale (whatever the where head says); after it, and in evaluation, the head places them."""
+    from replan.drm import DRM, DRMConfig
+
+    torch.manual_seed(0)
+    config = DRMConfig(image_size=32, cell_px=16, glimpse_px=8, where_warmup_steps=1)
+    drm = DRM(config)
+    with torch.no_grad():
+        drm.head_where.bias[2:4].fill_(1.0)  # shift every box by tanh(1) cells, far from its centre
+    images = torch.rand(2, 3, 32, 32)
+    held = drm(images).z_where
+    scale = torch.sigmoid(torch.tensor(config.scale_prior_mean))
+    assert torch.allclose(held[..., :2], scale.expand(2, 4, 2)), "boxes not at the prior's scale in the warm-up"
+    assert torch.allclose(held[..., 2:], drm.cell_centres.expand(2, 4, 2)), "boxes not at their cells' centres"
+    assert not torch.allclose(drm.eval()(images).z_where[..., 2:], drm.cell_centres.expand(2, 4, 2), atol=0.1), (
+        "evaluation must use the where head, warm-up or not")
+    drm.train().train_step(images, drm.optimizers())  # step 0 -> 1: the warm-up is over
+    assert not torch.allclose(drm(images).z_where[..., 2:], drm.cell_centres.expand(2, 4, 2), atol=0.1), (
+        "after where_warmup_steps the where head must place the boxes")
+
+
 @pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])
 def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
     """64x64 on a CPU, the paper's 128x128 for the `paper` budget: cells, glimpses and the robot
