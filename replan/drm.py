@@ -39,6 +39,9 @@ Choices where the paper is silent (each a field of DRMConfig):
     object branch's KL weight rises 0 -> 1 over ``object_kl_warmup_steps``; without these no cell
     ever turned on. The foreground learns at 1e-3 (SPACE: 1e-5 over 100k+ steps, too slow here);
   * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE;
+  * ``where_warmup_steps`` (0, off, by default; ours, not SPACE's): before that step every box is
+    held at its cell's centre and the prior's scale in training, so z^where's posterior waits at
+    its prior instead of drifting (~300-500 nats of where-KL per image in the warm-up otherwise);
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
     ``replan/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
@@ -73,7 +76,10 @@ puck: a DRM that found it in PyBullet keeps its cells on it through 500 steps on
 alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12 nats of
 z^what + z^where KL per image and explaining the puck gains ~74
 (``benchmarks/results/drm_discovery_probe/``): what fails in SAPIEN is finding the puck from a
-fresh start.
+fresh start. It is found from scratch on ``push`` in SAPIEN with ``sigma`` 0.1 and
+``where_warmup_steps`` 400 (2026-12-19, quick budget, seed 0: robot IoU 0.88, object IoU 0.84,
+position error 0.015 m; README "Training REPlan"), not yet on ``pusher_1``; the defaults stay those
+measured across the README's runs.
 """
 
 from __future__ import annotations

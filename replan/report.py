@@ -8,6 +8,7 @@ and ``diagnose.json`` (the method's own measurements, ``replan/diagnose.py``); n
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -25,6 +26,7 @@ COLUMNS = [
     ("latent", "config", "latent_scaling", "{}"),
     ("exploration starts", "config", "exploration_object_starts", "{}"),
     ("DRM from", "config", "drm_from", "{}"),
+    ("DRM overrides", "config", "drm_overrides", "{}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -93,7 +95,22 @@ def load_run(folder: str | Path) -> dict[str, dict]:
         provenance = json.loads((path / PROVENANCE).read_text()) if (path / PROVENANCE).is_file() else {}
         source = provenance.get("drm_init")
         config["drm_from"] = f"{source['task']}, {source['sim']}, s{source['seed']}" if source else "scratch"
+        config["drm_overrides"] = drm_overrides(config)
     return {"eval": result, "diagnose": diagnose, "config": config}
+
+
+def drm_overrides(config: dict) -> str:
+    """The run's DRM settings that differ from today's defaults for its method, task and budget, as
+    "field=value, ..." ("defaults" when none do). Fields that a run folder lacks (it predates them)
+    are not compared."""
+    from replan.config import BUDGETS, build_config
+
+    budget = str(config["budget"]["name"]).split("+")[0]
+    if budget not in BUDGETS or "drm" not in config:
+        return "-"
+    defaults = dataclasses.asdict(build_config(config["method"], config["task"], config["sim"], 0, budget).drm)
+    changed = [f"{key}={value}" for key, value in config["drm"].items() if key in defaults and value != defaults[key]]
+    return ", ".join(changed) or "defaults"
 
 
 def rows(folders) -> list[list[str]]:

@@ -239,6 +239,17 @@ def test_where_warmup_holds_every_box_at_its_cell_until_the_step_it_names():
         "after where_warmup_steps the where head must place the boxes")
 
 
+def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
+    from pathlib import Path
+
+    from replan.config import build_config, load_overrides
+
+    path = Path(__file__).parents[1] / "benchmarks" / "configs" / "drm_sigma010_where_warmup.yaml"
+    drm = build_config("replan", "push", "sapien", 0, "quick", overrides=load_overrides(path)).drm
+    assert (drm.sigma, drm.where_warmup_steps) == (0.1, 400)
+    assert build_config("replan", "push", "sapien", 0, "quick").drm.where_warmup_steps == 0, "the default is off"
+
+
 @pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])
 def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
     """64x64 on a CPU, the paper's 128x128 for the `paper` budget: cells, glimpses and the robot

@@ -109,6 +109,22 @@ def test_report_shows_where_an_unfinished_run_stopped(tmp_path, capsys):
     assert "quick, stopped at epoch 3/150 (evaluated at 2) | parts |" in row and "| 50% | 0.040 | 400 |" in row
 
 
+def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
+    rows = [{"epoch": 1, "env_steps": 200, "wall_s": 60.0, "eval/success_rate": 0.0, "eval/final_distance": 0.2}]
+    for name, overrides in [("tuned", {"drm": {"sigma": 0.1, "where_warmup_steps": 400}}), ("stock", None)]:
+        run = tmp_path / name
+        run.mkdir()
+        config = build_config("replan", "push", "sapien", 0, "quick", overrides=overrides)
+        (run / "config.yaml").write_text(config_to_yaml(config))
+        (run / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
+    assert main(["report", str(tmp_path / "tuned"), str(tmp_path / "stock")]) == 0
+    table = capsys.readouterr().out.strip().splitlines()
+    header = [c.strip() for c in next(line for line in table if line.startswith("| method")).split("|")]
+    column = header.index("DRM overrides")
+    assert [[c.strip() for c in row.split("|")][column] for row in table[-2:]] == [
+        "sigma=0.1, where_warmup_steps=400", "defaults"]
+
+
 @pytest.mark.slow
 def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch):
     config = build_config("replan", "push", "pybullet", 3, "smoke")
