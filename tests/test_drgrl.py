@@ -104,7 +104,9 @@ def _golden_squares(n: int, seed: int, size: int) -> np.ndarray:
 # recorded with replan/drm.py before robot_branch existed (commit cacc239; seed 0, 4 steps, 32 px,
 # 2 x 2 cells, 1 torch thread), once per kind of machine: the updates' rounding differs between CPUs
 # and compounds, so that by step 4 loss_inter is 0.585 on the machine of the first recording and 0.541
-# on an AMD EPYC with AVX2. The test passes when the default DRM reproduces one kind's losses.
+# on an AMD EPYC with AVX2 (0.533 with AVX-512: recorded 2026-12-19 with commit cacc239's drm.py on
+# that machine, which today's drm.py reproduces bit for bit there). The test passes when the
+# default DRM reproduces one kind's losses.
 GOLDEN_LOSSES = {
     UNRECORDED_MACHINE: [
         {"loss": 443.37701416015625, "log_likelihood": -422.6446533203125, "kl_robot": 2.8378500938415527,
@@ -125,6 +127,16 @@ GOLDEN_LOSSES = {
          "loss_inter": 0.8832381367683411, "kl_where": 328.91571044921875},
         {"loss": -1009.2732543945312, "log_likelihood": 1027.6910400390625, "kl_robot": 14.985932350158691,
          "loss_inter": 0.5407609939575195, "kl_where": 316.7289123535156},
+    ],
+    "x86_64-AuthenticAMD-avx512f": [
+        {"loss": 443.3770446777344, "log_likelihood": -422.64471435546875, "kl_robot": 2.8378498554229736,
+         "loss_inter": 17.70676612854004, "kl_where": 235.3078155517578},
+        {"loss": -328.3838195800781, "log_likelihood": 338.6860656738281, "kl_robot": 6.492146015167236,
+         "loss_inter": 1.3903043270111084, "kl_where": 310.90728759765625},
+        {"loss": -757.0989990234375, "log_likelihood": 770.9127197265625, "kl_robot": 10.631697654724121,
+         "loss_inter": 0.8797575235366821, "kl_where": 328.912353515625},
+        {"loss": -1009.371337890625, "log_likelihood": 1027.7783203125, "kl_robot": 14.984773635864258,
+         "loss_inter": 0.5327418446540833, "kl_where": 316.13458251953125},
     ],
 }
 
