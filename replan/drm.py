@@ -77,9 +77,9 @@ alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12
 z^what + z^where KL per image and explaining the puck gains ~74
 (``benchmarks/results/drm_discovery_probe/``): what fails in SAPIEN is finding the puck from a
 fresh start. It is found from scratch on ``push`` in SAPIEN with ``sigma`` 0.1 and
-``where_warmup_steps`` 400 (2026-12-19, quick budget, seed 0: robot IoU 0.88, object IoU 0.84,
-position error 0.015 m; README "Training REPlan"), not yet on ``pusher_1``; the defaults stay those
-measured across the README's runs.
+``where_warmup_steps`` 400 (2026-12-19, quick budget, seeds 0-2: robot IoU 0.88 / 0.86 / 0.87,
+object IoU 0.84 / 0.72 / 0.50, position error 0.015 / 0.015 / 0.022 m; README "Training REPlan"),
+not yet on ``pusher_1``; the defaults stay those measured across the README's runs.
 """
 
 from __future__ import annotations
