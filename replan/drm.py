@@ -41,7 +41,8 @@ Choices where the paper is silent (each a field of DRMConfig):
   * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE;
   * ``where_warmup_steps`` (0, off, by default; ours, not SPACE's): before that step every box is
     held at its cell's centre and the prior's scale in training, so z^where's posterior waits at
-    its prior instead of drifting (~300-500 nats of where-KL per image in the warm-up otherwise);
+    its prior instead of drifting (without it the logged where-KL was 325 and 539 nats at step 250
+    in two probes, with it 0.0-7.9: ``benchmarks/results/drm_discovery_probe/``);
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
     ``replan/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
