@@ -141,12 +141,14 @@ class REPlan(PursuesSubgoals, Method):
                             for name, part in zip(["robot", *[f"object{i}" for i in range(self.spec.n_objects)]],
                                                   self._latent_parts())})
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
+        metrics["restarts"] = float(self.drm.restarts)
         if not found_objects:  # the known failure, said out loud
             warnings.warn(f"DRM found no object: {metrics['cells_on']:.1f} cells on per image, no appearance "
                           "cluster away from the robot; the object latent carries no object position and is "
                           "left unscaled (the background absorbed the objects, or no glimpse learned to "
                           "draw them: exploration that shows them in more places, e.g. "
-                          "exploration_object_starts: start_or_goal, or more DRM steps)",
+                          "exploration_object_starts: start_or_goal, more DRM steps, or drm.restarts: "
+                          f"fresh draws when no cell is on at a check; {int(self.drm.restarts)} made here)",
                           stacklevel=2)
         if metrics.get("robot_fraction", 1.0) < ROBOT_MASK_FLOOR:  # the other known failure
             warnings.warn(f"DRM's robot branch took no arm: its mask covers {metrics['robot_fraction']:.1%} of "

@@ -246,6 +246,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if config.exploration_object_starts not in OBJECT_STARTS:
         raise ConfigError(f"exploration_object_starts must be one of {', '.join(OBJECT_STARTS)}, "
                           f"got {config.exploration_object_starts!r}")
+    if config.drm.restarts < 0 or config.drm.restart_check_step < 1:
+        raise ConfigError(f"drm.restarts must be >= 0 and drm.restart_check_step >= 1, got "
+                          f"{config.drm.restarts} and {config.drm.restart_check_step}")
     if config.sim_backend not in SIM_BACKENDS:
         raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKENDS)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:

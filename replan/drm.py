@@ -43,6 +43,12 @@ Choices where the paper is silent (each a field of DRMConfig):
     held at its cell's centre and the prior's scale in training, so z^where's posterior waits at
     its prior instead of drifting (without it the logged where-KL was 325 and 539 nats at step 250
     in two probes, with it 0.0-7.9: ``benchmarks/results/drm_discovery_probe/``);
+  * ``restarts`` (0, off, by default; ours): whether a glimpse finds the object from a fresh start
+    is left to the draw (``pusher_1`` in SAPIEN at sigma 0.07 with the where warm-up: found by 2 of
+    3 probe seeds, not by the third nor by a run's own draw), so :func:`train_drm` checks at
+    ``restart_check_step`` and starts a DRM with fewer than ``restart_min_cells`` cells on per
+    image again from a fresh draw, at most ``restarts`` times; the run gives the new DRM the
+    whole budget of steps;
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
     ``replan/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
@@ -124,6 +130,12 @@ class DRMConfig:
     # not in SPACE or the paper): the glimpses cannot leave what they draw badly, and z^where's
     # posterior waits at its prior, so a cell need not pay ~20 nats of where-KL before it is useful
     where_warmup_steps: int = 0
+    # restart DRM from a fresh draw when fewer than restart_min_cells cells per image are on at
+    # restart_check_step (on 64 training images), at most ``restarts`` times (0: off; ours, not
+    # SPACE's or the paper's): whether a glimpse finds the object is left to the draw
+    restarts: int = 0
+    restart_check_step: int = 1_250
+    restart_min_cells: float = 0.5
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
@@ -250,9 +262,15 @@ class DRM(nn.Module):
         centres = torch.stack([(xs + 0.5) / G * 2 - 1, (ys + 0.5) / G * 2 - 1], dim=-1).reshape(-1, 2)
         self.register_buffer("cell_centres", centres.float())  # N,2 in [-1,1] (x, y)
         self.register_buffer("step", torch.zeros((), dtype=torch.long))
+        self.register_buffer("restarts", torch.zeros((), dtype=torch.long))  # fresh draws so far (train_drm)
         # appearance prototypes of the cells (fit_object_appearance): which cells are objects
         self.register_buffer("what_prototypes", torch.zeros(c.what_clusters, c.z_what))
         self.register_buffer("prototype_is_object", torch.zeros(c.what_clusters, dtype=torch.bool))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints written before ``restarts`` existed had none: no restart had happened
+        state_dict.setdefault(prefix + "restarts", torch.zeros((), dtype=torch.long))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
     def init_background(self, images: torch.Tensor) -> None:
@@ -547,13 +565,37 @@ class DRM(nn.Module):
 
 def train_drm(drm: DRM, optimizers, images: np.ndarray, steps: int, batch: int, rng: np.random.Generator) -> dict:
     """``steps`` more training steps on random batches of the uint8 ``images``; the static
-    background starts at their median on the very first step."""
+    background starts at their median on the very first step.
+
+    With ``DRMConfig.restarts``, at ``restart_check_step`` a DRM with fewer than
+    ``restart_min_cells`` cells on per image (on 64 of ``images``) is restarted from a fresh draw
+    (:func:`restart_drm`) and this call returns at once with ``drm/restarted`` 1: the caller's
+    step count starts again from 0."""
     metrics = {}
     if int(drm.step) == 0:
         start_background(drm, images, rng)
+    c = drm.config
     for _ in range(steps):
         metrics = drm.train_step(images_to_tensor(images[rng.integers(0, len(images), size=batch)]), optimizers)
+        if int(drm.step) == c.restart_check_step and int(drm.restarts) < c.restarts:
+            sample = images[rng.choice(len(images), size=min(len(images), 64), replace=False)]
+            cells_on = decomposition_health(drm.encode(images_to_tensor(sample)))["cells_on"]
+            if cells_on < c.restart_min_cells:
+                restart_drm(drm, optimizers)
+                return {**metrics, "drm/restarted": 1.0, "drm/cells_on_at_check": cells_on}
     return metrics
+
+
+@torch.no_grad()
+def restart_drm(drm: DRM, optimizers) -> None:
+    """Every weight of ``drm`` from a fresh initialisation (the next draw of torch's generator),
+    its step at 0 (the warm-ups and annealing start again) and its optimisers' moments cleared;
+    ``drm.restarts`` counts the restarts."""
+    restarts = int(drm.restarts) + 1
+    drm.load_state_dict(DRM(drm.config).state_dict())
+    drm.restarts.fill_(restarts)
+    for optimizer in optimizers:
+        optimizer.state.clear()
 
 
 def start_background(drm: DRM, images: np.ndarray, rng: np.random.Generator, sample: int = 512) -> None:

@@ -4,7 +4,9 @@
                  their start or their goal region: ``exploration_object_starts``, a choice the
                  paper leaves open)
     representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps;
-                 with ``drm_init_from`` DRM starts from another run's (``replan/drm_warm_start.py``)
+                 with ``drm_init_from`` DRM starts from another run's (``replan/drm_warm_start.py``);
+                 a DRM restarted for having no cell on (``DRMConfig.restarts``) gets the full
+                 budget of steps again
     epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
@@ -356,6 +358,15 @@ def _fit_representation(method, images, state, budget, rng, checkpoint_now, prog
     while state["representation_step"] < budget.representation_steps:
         steps = min(REPRESENTATION_CHUNK, budget.representation_steps - state["representation_step"])
         metrics = method.fit_representation(images, steps, rng)
+        if metrics.get("drm/restarted"):  # DRMConfig.restarts: no cell on at the check, a fresh DRM
+            state["representation_step"] = 0
+            state["representation_restarts"] = state.get("representation_restarts", 0) + 1
+            checkpoint_now()
+            tqdm.write(f"DRM: {metrics['drm/cells_on_at_check']:.2f} cells on per image at drm.restart_check_step, "
+                       f"restarted from a fresh draw (restart {state['representation_restarts']})")
+            bar.reset()
+            bar.set_description(f"representation (restart {state['representation_restarts']})")
+            continue
         state["representation_step"] += steps
         checkpoint_now()
         bar.update(steps)

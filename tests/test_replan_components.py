@@ -239,6 +239,42 @@ def test_where_warmup_holds_every_box_at_its_cell_until_the_step_it_names():
         "after where_warmup_steps the where head must place the boxes")
 
 
+def test_train_drm_restarts_a_drm_with_no_cell_on_at_the_check_step_from_a_fresh_draw():
+    """drm.restarts: at restart_check_step, fewer than restart_min_cells cells on per image gives every
+    weight a fresh draw, the step 0 and empty optimiser moments, at most ``restarts`` times; enough
+    cells on, or restarts used up, and training goes on."""
+    from replan.drm import DRM, DRMConfig, train_drm
+
+    torch.manual_seed(0)
+    images = np.random.default_rng(0).integers(0, 256, size=(8, 32, 32, 3), dtype=np.uint8)
+    small = dict(image_size=32, cell_px=16, glimpse_px=8, restarts=1, restart_check_step=2)
+    drm = DRM(DRMConfig(**small, restart_min_cells=5.0))  # 4 cells: never 5 on
+    optimizers = drm.optimizers()
+    first = {k: v.clone() for k, v in drm.state_dict().items()}
+    metrics = train_drm(drm, optimizers, images, 5, 2, np.random.default_rng(0))
+    assert metrics["drm/restarted"] == 1.0 and metrics["drm/cells_on_at_check"] < 5.0
+    assert int(drm.step) == 0 and int(drm.restarts) == 1
+    assert not torch.equal(drm.obj_encoder[0].weight, first["obj_encoder.0.weight"]), "not a fresh draw"
+    assert all(not o.state for o in optimizers), "the old Adam moments must go"
+    metrics = train_drm(drm, optimizers, images, 5, 2, np.random.default_rng(1))  # restarts used up
+    assert "drm/restarted" not in metrics and int(drm.step) == 5 and int(drm.restarts) == 1
+
+    kept = DRM(DRMConfig(**small, restart_min_cells=0.0))  # always enough cells on
+    train_drm(kept, kept.optimizers(), images, 5, 2, np.random.default_rng(0))
+    assert int(kept.step) == 5 and int(kept.restarts) == 0
+
+
+def test_a_drm_state_from_before_restarts_existed_loads_with_none_made():
+    from replan.drm import DRM, DRMConfig
+
+    config = DRMConfig(image_size=32, cell_px=16, glimpse_px=8)
+    old = {k: v for k, v in DRM(config).state_dict().items() if k != "restarts"}
+    drm = DRM(config)
+    drm.restarts.fill_(3)
+    drm.load_state_dict(old)
+    assert int(drm.restarts) == 0
+
+
 def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
     from pathlib import Path
 
@@ -248,6 +284,10 @@ def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
     drm = build_config("replan", "push", "sapien", 0, "quick", overrides=load_overrides(path)).drm
     assert (drm.sigma, drm.where_warmup_steps) == (0.1, 400)
     assert build_config("replan", "push", "sapien", 0, "quick").drm.where_warmup_steps == 0, "the default is off"
+    path = path.with_name("drm_sigma007_where_warmup_restarts.yaml")
+    drm = build_config("replan", "pusher_1", "sapien", 0, "quick", overrides=load_overrides(path)).drm
+    assert (drm.sigma, drm.where_warmup_steps, drm.restarts, drm.restart_check_step) == (0.07, 400, 2, 1250)
+    assert build_config("replan", "pusher_1", "sapien", 0, "quick").drm.restarts == 0, "the default is off"
 
 
 @pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])

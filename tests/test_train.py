@@ -152,6 +152,29 @@ def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch)
     assert [json.loads(line)["epoch"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [1, 2]
 
 
+@pytest.mark.filterwarnings("ignore:DRM found no object")  # a smoke DRM: 20 steps find nothing
+def test_a_drm_restarted_for_having_no_cell_on_gets_the_whole_representation_budget_again(tmp_path, monkeypatch,
+                                                                                           capsys):
+    """drm.restarts: no cell on at drm.restart_check_step (here: fewer than 100, never met) restarts DRM
+    from a fresh draw; the run says so, counts it, and trains the new DRM for all its steps."""
+    config = build_config("replan", "push", "pybullet", 0, "smoke", overrides={
+        "drm": {"restarts": 1, "restart_check_step": 10, "restart_min_cells": 100}})
+
+    def stop_at_the_first_epoch(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_train_one_epoch", stop_at_the_first_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, str(tmp_path), progress=False)
+    checkpoint = RunFolder(str(tmp_path)).load_checkpoint()
+    steps = BUDGETS["smoke"].representation_steps
+    assert checkpoint["state"]["representation_step"] == steps and checkpoint["state"]["representation_restarts"] == 1
+    assert int(checkpoint["method"]["drm"]["step"]) == steps, "the restarted DRM must get the whole budget"
+    assert int(checkpoint["method"]["drm"]["restarts"]) == 1, "one restart only: drm.restarts is 1"
+    assert checkpoint["state"]["representation"]["drm/restarts"] == 1.0
+    assert "restarted from a fresh draw (restart 1)" in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_two_environments_collect_in_parallel(tmp_path):
     config = build_config("replan", "push", "pybullet", 0, "smoke", num_envs=2,
@@ -179,6 +202,7 @@ def test_paper_budget_follows_the_paper():
     ({"planner": {"n_subgoal": 2}}, "unknown config key 'planner.n_subgoal'"),
     ({"td3": {"lr_actor": "fast"}}, "config key 'td3.lr_actor' takes a float"),
     ({"curiosity_enabled": 1}, "takes true or false"),
+    ({"drm": {"restarts": -1}}, "drm.restarts must be >= 0"),
 ])
 def test_bad_overrides_name_the_key(overrides, message):
     with pytest.raises(ConfigError, match=message):
