@@ -27,6 +27,7 @@ COLUMNS = [
     ("exploration starts", "config", "exploration_object_starts", "{}"),
     ("DRM from", "config", "drm_from", "{}"),
     ("DRM overrides", "config", "drm_overrides", "{}"),
+    ("DRM restarts made", "eval", "drm_restarts", "{:.0f}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -79,6 +80,8 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     else:
         raise ReportError(f"{path} is not a run folder with results ({EVAL}, or {METRICS} with an evaluation)")
     result["task"] = Path(result["task"]).stem
+    if "drm/restarts" in result.get("representation", {}):  # drm.restarts: fresh draws made (replan/drm.py)
+        result["drm_restarts"] = result["representation"]["drm/restarts"]
     result["wall_min"] = result["wall_s"] / 60
     diagnose = json.loads((path / "diagnose.json").read_text()) if (path / "diagnose.json").is_file() else {}
     if "object_distance_spearman" in diagnose or "robot_distance_spearman" in diagnose:

@@ -117,12 +117,17 @@ def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
         config = build_config("replan", "push", "sapien", 0, "quick", overrides=overrides)
         (run / "config.yaml").write_text(config_to_yaml(config))
         (run / "metrics.jsonl").write_text(json.dumps(rows[0]) + "\n")
+    write_json(tmp_path / "tuned" / "eval.json", {  # finished, and its DRM restarted once
+        "method": "replan", "task": "push", "sim": "sapien", "seed": 0, "budget": "quick", "success_rate": 0.0,
+        "final_distance": 0.2, "env_steps": 200, "wall_s": 60.0, "representation": {"drm/restarts": 1.0}})
     assert main(["report", str(tmp_path / "tuned"), str(tmp_path / "stock")]) == 0
     table = capsys.readouterr().out.strip().splitlines()
     header = [c.strip() for c in next(line for line in table if line.startswith("| method")).split("|")]
+    cells = [[c.strip() for c in row.split("|")] for row in table[-2:]]
     column = header.index("DRM overrides")
-    assert [[c.strip() for c in row.split("|")][column] for row in table[-2:]] == [
-        "sigma=0.1, where_warmup_steps=400", "defaults"]
+    assert [row[column] for row in cells] == ["sigma=0.1, where_warmup_steps=400", "defaults"]
+    column = header.index("DRM restarts made")
+    assert [row[column] for row in cells] == ["1", "-"]  # the stock run stopped before its eval.json
 
 
 @pytest.mark.slow
