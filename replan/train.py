@@ -366,6 +366,7 @@ def _fit_representation(method, images, state, budget, rng, checkpoint_now, prog
                        f"restarted from a fresh draw (restart {state['representation_restarts']})")
             bar.reset()
             bar.set_description(f"representation (restart {state['representation_restarts']})")
+            bar.set_postfix_str("")  # the old DRM's loss
             continue
         state["representation_step"] += steps
         checkpoint_now()
