@@ -46,9 +46,11 @@ Choices where the paper is silent (each a field of DRMConfig):
   * ``restarts`` (0, off, by default; ours): whether a glimpse finds the object from a fresh start
     is left to the draw (``pusher_1`` in SAPIEN at sigma 0.07 with the where warm-up: found by 2 of
     3 probe seeds, not by the third nor by a run's own draw), so :func:`train_drm` checks at
-    ``restart_check_step`` and starts a DRM with fewer than ``restart_min_cells`` cells on per
-    image again from a fresh draw, at most ``restarts`` times; the run gives the new DRM the
-    whole budget of steps;
+    ``restart_check_step`` whether DRM has found an object, by the test that says "DRM found no
+    object" after training (:meth:`DRM.fit_object_appearance`: a cluster of present cells away
+    from the robot mask, on 64 training images; cells on the arm alone do not count), and starts a
+    DRM that has not again from a fresh draw, at most ``restarts`` times; the run gives the new
+    DRM the whole budget of steps;
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
     ``replan/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
@@ -130,12 +132,11 @@ class DRMConfig:
     # not in SPACE or the paper): the glimpses cannot leave what they draw badly, and z^where's
     # posterior waits at its prior, so a cell need not pay ~20 nats of where-KL before it is useful
     where_warmup_steps: int = 0
-    # restart DRM from a fresh draw when fewer than restart_min_cells cells per image are on at
-    # restart_check_step (on 64 training images), at most ``restarts`` times (0: off; ours, not
-    # SPACE's or the paper's): whether a glimpse finds the object is left to the draw
+    # restart DRM from a fresh draw when it has found no object at restart_check_step (no
+    # appearance cluster of present cells away from the robot: fit_object_appearance), at most
+    # ``restarts`` times (0: off; ours, not SPACE's or the paper's): finding one is left to the draw
     restarts: int = 0
     restart_check_step: int = 1_250
-    restart_min_cells: float = 0.5
     bg_decode_px: int = 4
     robot_rgb_decode_px: int = 16  # the robot appearance decoder's resolution (upsampled)
     bg_static: bool = True  # a learned full-resolution image under the background decoder (fixed camera)
@@ -567,9 +568,9 @@ def train_drm(drm: DRM, optimizers, images: np.ndarray, steps: int, batch: int, 
     """``steps`` more training steps on random batches of the uint8 ``images``; the static
     background starts at their median on the very first step.
 
-    With ``DRMConfig.restarts``, at ``restart_check_step`` a DRM with fewer than
-    ``restart_min_cells`` cells on per image (on 64 of ``images``) is restarted from a fresh draw
-    (:func:`restart_drm`) and this call returns at once with ``drm/restarted`` 1: the caller's
+    With ``DRMConfig.restarts``, at ``restart_check_step`` a DRM that has found no object on 64 of
+    ``images`` (no object prototype, :meth:`DRM.fit_object_appearance`) is restarted from a fresh
+    draw (:func:`restart_drm`) and this call returns at once with ``drm/restarted`` 1: the caller's
     step count starts again from 0."""
     metrics = {}
     if int(drm.step) == 0:
@@ -578,9 +579,9 @@ def train_drm(drm: DRM, optimizers, images: np.ndarray, steps: int, batch: int, 
     for _ in range(steps):
         metrics = drm.train_step(images_to_tensor(images[rng.integers(0, len(images), size=batch)]), optimizers)
         if int(drm.step) == c.restart_check_step and int(drm.restarts) < c.restarts:
-            sample = images[rng.choice(len(images), size=min(len(images), 64), replace=False)]
-            cells_on = decomposition_health(drm.encode(images_to_tensor(sample)))["cells_on"]
-            if cells_on < c.restart_min_cells:
+            sample = images_to_tensor(images[rng.choice(len(images), size=min(len(images), 64), replace=False)])
+            if not drm.fit_object_appearance(sample)["object_prototypes"]:
+                cells_on = decomposition_health(drm.encode(sample))["cells_on"]
                 restart_drm(drm, optimizers)
                 return {**metrics, "drm/restarted": 1.0, "drm/cells_on_at_check": cells_on}
     return metrics

@@ -362,8 +362,9 @@ def _fit_representation(method, images, state, budget, rng, checkpoint_now, prog
             state["representation_step"] = 0
             state["representation_restarts"] = state.get("representation_restarts", 0) + 1
             checkpoint_now()
-            tqdm.write(f"DRM: {metrics['drm/cells_on_at_check']:.2f} cells on per image at drm.restart_check_step, "
-                       f"restarted from a fresh draw (restart {state['representation_restarts']})")
+            tqdm.write(f"DRM found no object at drm.restart_check_step ({metrics['drm/cells_on_at_check']:.2f} cells "
+                       f"on per image, none away from the robot): restarted from a fresh draw "
+                       f"(restart {state['representation_restarts']})")
             bar.reset()
             bar.set_description(f"representation (restart {state['representation_restarts']})")
             bar.set_postfix_str("")  # the old DRM's loss

@@ -239,27 +239,30 @@ def test_where_warmup_holds_every_box_at_its_cell_until_the_step_it_names():
         "after where_warmup_steps the where head must place the boxes")
 
 
-def test_train_drm_restarts_a_drm_with_no_cell_on_at_the_check_step_from_a_fresh_draw():
-    """drm.restarts: at restart_check_step, fewer than restart_min_cells cells on per image gives every
-    weight a fresh draw, the step 0 and empty optimiser moments, at most ``restarts`` times; enough
-    cells on, or restarts used up, and training goes on."""
+def test_train_drm_restarts_a_drm_that_has_found_no_object_at_the_check_step_from_a_fresh_draw():
+    """drm.restarts: at restart_check_step, a DRM with no object prototype (``fit_object_appearance``:
+    no cluster of present cells away from the robot) gets a fresh draw of every weight, the step 0
+    and empty optimiser moments, at most ``restarts`` times; one that has found an object, or has
+    used its restarts up, trains on."""
     from replan.drm import DRM, DRMConfig, train_drm
 
     torch.manual_seed(0)
     images = np.random.default_rng(0).integers(0, 256, size=(8, 32, 32, 3), dtype=np.uint8)
     small = dict(image_size=32, cell_px=16, glimpse_px=8, restarts=1, restart_check_step=2)
-    drm = DRM(DRMConfig(**small, restart_min_cells=5.0))  # 4 cells: never 5 on
+    drm = DRM(DRMConfig(**small, object_max_near_robot=-1.0))  # no cluster is ever far enough from the robot
     optimizers = drm.optimizers()
     first = {k: v.clone() for k, v in drm.state_dict().items()}
     metrics = train_drm(drm, optimizers, images, 5, 2, np.random.default_rng(0))
-    assert metrics["drm/restarted"] == 1.0 and metrics["drm/cells_on_at_check"] < 5.0
+    assert metrics["drm/restarted"] == 1.0 and metrics["drm/cells_on_at_check"] >= 0
     assert int(drm.step) == 0 and int(drm.restarts) == 1
     assert not torch.equal(drm.obj_encoder[0].weight, first["obj_encoder.0.weight"]), "not a fresh draw"
     assert all(not o.state for o in optimizers), "the old Adam moments must go"
     metrics = train_drm(drm, optimizers, images, 5, 2, np.random.default_rng(1))  # restarts used up
     assert "drm/restarted" not in metrics and int(drm.step) == 5 and int(drm.restarts) == 1
 
-    kept = DRM(DRMConfig(**small, restart_min_cells=0.0))  # always enough cells on
+    kept = DRM(DRMConfig(**small, object_max_near_robot=2.0))  # any present cluster is an object
+    with torch.no_grad():
+        kept.head_pres.bias.fill_(10.0)  # every cell present
     train_drm(kept, kept.optimizers(), images, 5, 2, np.random.default_rng(0))
     assert int(kept.step) == 5 and int(kept.restarts) == 0
 

@@ -158,12 +158,13 @@ def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch)
 
 
 @pytest.mark.filterwarnings("ignore:DRM found no object")  # a smoke DRM: 20 steps find nothing
-def test_a_drm_restarted_for_having_no_cell_on_gets_the_whole_representation_budget_again(tmp_path, monkeypatch,
+def test_a_drm_restarted_for_having_found_no_object_gets_the_whole_representation_budget_again(tmp_path, monkeypatch,
                                                                                            capsys):
-    """drm.restarts: no cell on at drm.restart_check_step (here: fewer than 100, never met) restarts DRM
-    from a fresh draw; the run says so, counts it, and trains the new DRM for all its steps."""
+    """drm.restarts: no object found at drm.restart_check_step (here never: no cluster can lie far
+    enough from the robot) restarts DRM from a fresh draw; the run says so, counts it, and trains the
+    new DRM for all its steps."""
     config = build_config("replan", "push", "pybullet", 0, "smoke", overrides={
-        "drm": {"restarts": 1, "restart_check_step": 10, "restart_min_cells": 100}})
+        "drm": {"restarts": 1, "restart_check_step": 10, "object_max_near_robot": -1.0}})
 
     def stop_at_the_first_epoch(*args, **kwargs):
         raise KeyboardInterrupt
@@ -177,7 +178,7 @@ def test_a_drm_restarted_for_having_no_cell_on_gets_the_whole_representation_bud
     assert int(checkpoint["method"]["drm"]["step"]) == steps, "the restarted DRM must get the whole budget"
     assert int(checkpoint["method"]["drm"]["restarts"]) == 1, "one restart only: drm.restarts is 1"
     assert checkpoint["state"]["representation"]["drm/restarts"] == 1.0
-    assert "restarted from a fresh draw (restart 1)" in capsys.readouterr().out
+    assert "DRM found no object at drm.restart_check_step" in capsys.readouterr().out
 
 
 @pytest.mark.slow
