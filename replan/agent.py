@@ -148,7 +148,7 @@ class REPlan(PursuesSubgoals, Method):
                           "left unscaled (the background absorbed the objects, or no glimpse learned to "
                           "draw them: exploration that shows them in more places, e.g. "
                           "exploration_object_starts: start_or_goal, more DRM steps, or drm.restarts: "
-                          f"fresh draws when no cell is on at a check; {int(self.drm.restarts)} made here)",
+                          f"fresh draws when no object is found at a check; {int(self.drm.restarts)} made here)",
                           stacklevel=2)
         if metrics.get("robot_fraction", 1.0) < ROBOT_MASK_FLOOR:  # the other known failure
             warnings.warn(f"DRM's robot branch took no arm: its mask covers {metrics['robot_fraction']:.1%} of "
