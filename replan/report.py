@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 from replan.drm_warm_start import DRM_METHODS
-from replan.run_folder import CONFIG, EVAL, METRICS, PROVENANCE
+from replan.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION
 
 # (column title, file, key, format); a missing key prints as "-"
 COLUMNS = [
@@ -53,18 +53,24 @@ class ReportError(ValueError):
 
 
 def _unfinished(path: Path) -> dict:
-    """An interrupted run: its last evaluation from metrics.jsonl, the budget marked with where it stopped."""
+    """An interrupted run: its last evaluation from metrics.jsonl, the budget marked with where it
+    stopped; one stopped before any evaluation but measured by ``replan-bench diagnose`` is listed
+    for its diagnostics, with no success rate."""
     import yaml
 
     config = yaml.safe_load((path / CONFIG).read_text())
     rows = [json.loads(line) for line in (path / METRICS).read_text().splitlines() if line.strip()]
     evaluated = [r for r in rows if "eval/success_rate" in r]
+    if not rows or not (evaluated or (path / "diagnose.json").is_file()):
+        raise ReportError(f"{path} has no {EVAL} and no evaluation yet: resume it with --resume "
+                          "(or measure it with `replan-bench diagnose`)")
+    stopped = f"{config['budget']['name']}, stopped at epoch {rows[-1]['epoch']}/{config['budget']['epochs']}"
+    result = {"method": config["method"], "task": config["task"], "sim": config["sim"], "seed": config["seed"]}
     if not evaluated:
-        raise ReportError(f"{path} has no {EVAL} and no evaluation yet: resume it with --resume")
+        return {**result, "budget": f"{stopped} (not evaluated)", "env_steps": rows[-1]["env_steps"],
+                "wall_s": rows[-1]["wall_s"]}
     last = evaluated[-1]
-    return {"method": config["method"], "task": config["task"], "sim": config["sim"], "seed": config["seed"],
-            "budget": f"{config['budget']['name']}, stopped at epoch {rows[-1]['epoch']}/{config['budget']['epochs']}"
-                      f" (evaluated at {last['epoch']})",
+    return {**result, "budget": f"{stopped} (evaluated at {last['epoch']})",
             "success_rate": last["eval/success_rate"], "final_distance": last["eval/final_distance"],
             "env_steps": last["env_steps"], "wall_s": last["wall_s"]}
 
@@ -80,8 +86,10 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     else:
         raise ReportError(f"{path} is not a run folder with results ({EVAL}, or {METRICS} with an evaluation)")
     result["task"] = Path(result["task"]).stem
-    if "drm/restarts" in result.get("representation", {}):  # drm.restarts: fresh draws made (replan/drm.py)
-        result["drm_restarts"] = result["representation"]["drm/restarts"]
+    representation = result.get("representation") or (  # a run stopped before its eval.json
+        json.loads((path / REPRESENTATION).read_text()) if (path / REPRESENTATION).is_file() else {})
+    if "drm/restarts" in representation:  # drm.restarts: fresh draws made (replan/drm.py)
+        result["drm_restarts"] = representation["drm/restarts"]
     result["wall_min"] = result["wall_s"] / 60
     diagnose = json.loads((path / "diagnose.json").read_text()) if (path / "diagnose.json").is_file() else {}
     if "object_distance_spearman" in diagnose or "robot_distance_spearman" in diagnose:

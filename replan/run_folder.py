@@ -5,6 +5,8 @@
       provenance.json    package and simulator versions, dt, seed, git commit, task file hash
       metrics.jsonl      one JSON object per epoch (also in tb/ for TensorBoard)
       checkpoint.pt      the latest resumable state (written after every epoch)
+      representation.json  the representation's measures when it was frozen (DRM: cells on, masks'
+                         shares, object prototypes, restarts made), before any RL epoch
       eval.json          the final evaluation on the fixed goal set
       figures/           learning curve, DRM decomposition, REM heatmap, subgoals
       eval.mp4           the first evaluation episode (camera | goal image)
@@ -31,6 +33,7 @@ from sims.scene import file_sha256
 from sims.vector import resolve_sim_backend
 
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
+REPRESENTATION = "representation.json"
 LOCK = "train.lock"
 
 

@@ -41,6 +41,7 @@ from replan.run_folder import (
     CONFIG,
     EVAL,
     PROVENANCE,
+    REPRESENTATION,
     FolderBusy,
     RunFolder,
     atomic_path,
@@ -267,6 +268,7 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
             metrics = method.finish_representation(images)
             state["stage"] = "epochs"
             state["representation"] = metrics
+            write_json(folder.path / REPRESENTATION, metrics)
             checkpoint_now()
         epochs = config.epochs()
         result = None

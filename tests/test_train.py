@@ -18,7 +18,8 @@ from replan.run_folder import RunFolder, write_json
 from replan.train import RunError, evaluation_seeds, train
 from sims.goal_env import start_distances
 
-RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json", "eval.mp4",
+RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "representation.json", "eval.json",
+             "eval.mp4",
              "diagnose.json", "figures/learning_curve.png", "figures/drm_decomposition.png",
              "figures/drm_decomposition_heldout.png", "figures/drm_consistency.png", "figures/rem_heatmap.png",
              "figures/subgoals.png")
@@ -130,6 +131,24 @@ def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
     assert [row[column] for row in cells] == ["1", "-"]  # the stock run stopped before its eval.json
 
 
+def test_report_lists_a_run_stopped_before_its_first_evaluation_by_its_diagnostics(tmp_path, capsys):
+    run = tmp_path / "stopped"
+    run.mkdir()
+    (run / "config.yaml").write_text(config_to_yaml(build_config("replan", "pusher_1", "sapien", 1, "quick")))
+    (run / "metrics.jsonl").write_text(json.dumps({"epoch": 11, "env_steps": 4400, "wall_s": 1500.0}) + "\n")
+    assert main(["report", str(run)]) == 2  # nothing measured yet: said, not listed
+    assert "no evaluation yet" in capsys.readouterr().err
+    write_json(run / "diagnose.json", {"robot_iou": 0.88, "object_iou": 0.0})  # replan-bench diagnose
+    write_json(run / "representation.json", {"drm/restarts": 2.0})  # written when DRM was frozen
+    assert main(["report", str(run)]) == 0
+    table = capsys.readouterr().out.strip().splitlines()
+    header = [c.strip() for c in next(line for line in table if line.startswith("| method")).split("|")]
+    row = dict(zip(header, [c.strip() for c in table[-1].split("|")]))
+    assert row["budget"] == "quick, stopped at epoch 11/150 (not evaluated)"
+    assert (row["success"], row["robot IoU"], row["object IoU"], row["env steps"]) == ("-", "0.88", "0.00", "4,400")
+    assert row["DRM restarts made"] == "2"
+
+
 @pytest.mark.slow
 def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch):
     config = build_config("replan", "push", "pybullet", 3, "smoke")
@@ -178,6 +197,7 @@ def test_a_drm_restarted_for_having_found_no_object_gets_the_whole_representatio
     assert int(checkpoint["method"]["drm"]["step"]) == steps, "the restarted DRM must get the whole budget"
     assert int(checkpoint["method"]["drm"]["restarts"]) == 1, "one restart only: drm.restarts is 1"
     assert checkpoint["state"]["representation"]["drm/restarts"] == 1.0
+    assert json.loads((tmp_path / "representation.json").read_text())["drm/restarts"] == 1.0  # before any epoch
     assert "DRM found no object at drm.restart_check_step" in capsys.readouterr().out
 
 
