@@ -249,6 +249,10 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if config.drm.restarts < 0 or config.drm.restart_check_step < 1:
         raise ConfigError(f"drm.restarts must be >= 0 and drm.restart_check_step >= 1, got "
                           f"{config.drm.restarts} and {config.drm.restart_check_step}")
+    if config.drm.restarts and config.drm.restart_check_step > config.budget.representation_steps:
+        raise ConfigError(f"drm.restart_check_step ({config.drm.restart_check_step}) is past the {config.budget.name} "
+                          f"budget's {config.budget.representation_steps} DRM steps, so drm.restarts would never "
+                          "apply: set drm.restart_check_step to at most budget.representation_steps")
     if config.sim_backend not in SIM_BACKENDS:
         raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKENDS)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:

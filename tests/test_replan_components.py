@@ -293,7 +293,7 @@ def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
     assert build_config("replan", "pusher_1", "sapien", 0, "quick").drm.restarts == 0, "the default is off"
     drm = build_config("replan", "pusher_1", "pybullet", 0, "quick",
                        overrides=load_overrides(path.with_name("drm_restarts.yaml"))).drm
-    assert (drm.sigma, drm.where_warmup_steps, drm.restarts, drm.restart_check_step) == (0.15, 0, 2, 1250)
+    assert (drm.sigma, drm.where_warmup_steps, drm.restarts, drm.restart_check_step) == (0.15, 0, 2, 3000)
 
 
 @pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])

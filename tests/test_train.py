@@ -229,6 +229,7 @@ def test_paper_budget_follows_the_paper():
     ({"td3": {"lr_actor": "fast"}}, "config key 'td3.lr_actor' takes a float"),
     ({"curiosity_enabled": 1}, "takes true or false"),
     ({"drm": {"restarts": -1}}, "drm.restarts must be >= 0"),
+    ({"drm": {"restarts": 1, "restart_check_step": 21}}, "past the smoke budget's 20 DRM steps"),
 ])
 def test_bad_overrides_name_the_key(overrides, message):
     with pytest.raises(ConfigError, match=message):
