@@ -88,7 +88,10 @@ z^what + z^where KL per image and explaining the puck gains ~74
 fresh start. It is found from scratch on ``push`` in SAPIEN with ``sigma`` 0.1 and
 ``where_warmup_steps`` 400 (2026-12-19, quick budget, seeds 0-2: robot IoU 0.88 / 0.86 / 0.87,
 object IoU 0.84 / 0.72 / 0.50, position error 0.015 / 0.015 / 0.022 m; README "Training REPlan"),
-not yet on ``pusher_1``; the defaults stay those measured across the README's runs.
+and on ``pusher_1`` in SAPIEN with ``sigma`` 0.07, the where warm-up and ``restarts`` (seed 0,
+on its second draw: robot IoU 0.88, object IoU 0.93), but not on seeds 1 and 2 (none of three
+draws each), and in PyBullet that sigma gives cells on the arm; the defaults stay those measured
+across the README's runs (README "Training REPlan", 2026-12-19 evening).
 """
 
 from __future__ import annotations
