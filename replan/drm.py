@@ -586,7 +586,8 @@ def train_drm(drm: DRM, optimizers, images: np.ndarray, steps: int, batch: int, 
             if not drm.fit_object_appearance(sample)["object_prototypes"]:
                 cells_on = decomposition_health(drm.encode(sample))["cells_on"]
                 restart_drm(drm, optimizers)
-                return {**metrics, "drm/restarted": 1.0, "drm/cells_on_at_check": cells_on}
+                return {**metrics, "drm/restarted": 1.0, "drm/restarts": float(drm.restarts),
+                        "drm/cells_on_at_check": cells_on}
     return metrics
 
 

@@ -5,8 +5,8 @@
                  paper leaves open)
     representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps;
                  with ``drm_init_from`` DRM starts from another run's (``replan/drm_warm_start.py``);
-                 a DRM restarted for having no cell on (``DRMConfig.restarts``) gets the full
-                 budget of steps again
+                 a DRM restarted for having found no object (``DRMConfig.restarts``) gets the
+                 full budget of steps again
     epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
@@ -360,15 +360,14 @@ def _fit_representation(method, images, state, budget, rng, checkpoint_now, prog
     while state["representation_step"] < budget.representation_steps:
         steps = min(REPRESENTATION_CHUNK, budget.representation_steps - state["representation_step"])
         metrics = method.fit_representation(images, steps, rng)
-        if metrics.get("drm/restarted"):  # DRMConfig.restarts: no cell on at the check, a fresh DRM
+        if metrics.get("drm/restarted"):  # DRMConfig.restarts: no object found at the check, a fresh DRM
             state["representation_step"] = 0
-            state["representation_restarts"] = state.get("representation_restarts", 0) + 1
             checkpoint_now()
+            restart = int(metrics["drm/restarts"])
             tqdm.write(f"DRM found no object at drm.restart_check_step ({metrics['drm/cells_on_at_check']:.2f} cells "
-                       f"on per image, none away from the robot): restarted from a fresh draw "
-                       f"(restart {state['representation_restarts']})")
+                       f"on per image, none away from the robot): restarted from a fresh draw (restart {restart})")
             bar.reset()
-            bar.set_description(f"representation (restart {state['representation_restarts']})")
+            bar.set_description(f"representation (restart {restart})")
             bar.set_postfix_str("")  # the old DRM's loss
             continue
         state["representation_step"] += steps

@@ -253,7 +253,7 @@ def test_train_drm_restarts_a_drm_that_has_found_no_object_at_the_check_step_fro
     optimizers = drm.optimizers()
     first = {k: v.clone() for k, v in drm.state_dict().items()}
     metrics = train_drm(drm, optimizers, images, 5, 2, np.random.default_rng(0))
-    assert metrics["drm/restarted"] == 1.0 and metrics["drm/cells_on_at_check"] >= 0
+    assert metrics["drm/restarted"] == 1.0 and metrics["drm/restarts"] == 1.0 and metrics["drm/cells_on_at_check"] >= 0
     assert int(drm.step) == 0 and int(drm.restarts) == 1
     assert not torch.equal(drm.obj_encoder[0].weight, first["obj_encoder.0.weight"]), "not a fresh draw"
     assert all(not o.state for o in optimizers), "the old Adam moments must go"

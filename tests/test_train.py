@@ -193,7 +193,7 @@ def test_a_drm_restarted_for_having_found_no_object_gets_the_whole_representatio
         train(config, str(tmp_path), progress=False)
     checkpoint = RunFolder(str(tmp_path)).load_checkpoint()
     steps = BUDGETS["smoke"].representation_steps
-    assert checkpoint["state"]["representation_step"] == steps and checkpoint["state"]["representation_restarts"] == 1
+    assert checkpoint["state"]["representation_step"] == steps
     assert int(checkpoint["method"]["drm"]["step"]) == steps, "the restarted DRM must get the whole budget"
     assert int(checkpoint["method"]["drm"]["restarts"]) == 1, "one restart only: drm.restarts is 1"
     assert checkpoint["state"]["representation"]["drm/restarts"] == 1.0
