@@ -14,6 +14,12 @@ Choices where the paper is silent:
   T = 500, k = 80 would leave almost no negatives);
 - the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
 - batches are balanced: half positives, half negatives.
+
+Measured (``benchmarks/rem_ceiling.py``, README "Training REPlan"): on fresh episodes of a trained
+``quick`` policy, a REM trained on DRM's latents scores within 0.021 of the same REM trained on
+the simulator's true state, and reaches 0.86 on ``pusher_1``; on ``push``'s 100-step episodes the
+time-based labels keep even the true state's REM at 0.76. A run's own REM, trained on its last
+``REM_EPISODES`` (agent.py) episodes, scores 0.76-0.78 on ``pusher_1``.
 """
 
 from __future__ import annotations
