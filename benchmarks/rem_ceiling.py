@@ -40,10 +40,11 @@ import numpy as np
 import torch
 
 from replan.agent import REM_EPISODES
+from replan.diagnose import policy_rollouts
 from replan.her import HERReplayBuffer
 from replan.rem import REM, sample_pairs
 from replan.run_folder import RunFolder
-from replan.train import load_trained, make_envs, run_episodes
+from replan.train import load_trained, make_envs
 
 EPISODE_SEED_BASE = 70_000  # away from training, evaluation and diagnose's seeds
 
@@ -77,18 +78,12 @@ class TrueStateRecorder:
 
 
 def rollouts(method, envs: TrueStateRecorder, config, episodes: int, seed: int):
-    """(latents, true states) of ``episodes`` fresh episodes of the policy acting as in training."""
-    rng = np.random.default_rng(seed)
-    horizon = envs.goal_env.scene.horizon
-    latents, states = [], []
-    with method.seeded_acting(seed):
-        for e in range(episodes):
-            envs.states.clear()
-            ep = run_episodes(envs, method, [seed + e], horizon, explore=True, random_actions=False,
-                              random_action_p=config.random_action_p, rng=rng)
-            latents.append(ep.latents[0])
-            states.append(np.stack(envs.states))
-    return np.stack(latents).astype(np.float32), np.stack(states).astype(np.float32)
+    """(latents, true states) of ``episodes`` fresh episodes of the policy acting as in training
+    (``replan.diagnose.policy_rollouts``, as diagnose's exploring REM score draws them)."""
+    episodes_run, _ = policy_rollouts(method, envs, seed, episodes, explore=True, random_action_p=config.random_action_p)
+    latents = np.concatenate([ep.latents for ep in episodes_run])
+    states = np.stack(envs.states).reshape(episodes, latents.shape[1], -1)  # reset + every step, episode by episode
+    return latents.astype(np.float32), states.astype(np.float32)
 
 
 def last_rem_episodes(run: str, method, config, scene, n: int) -> np.ndarray:
