@@ -6,9 +6,11 @@ exploration episode starts the puck, on a coin flip, at the task's start or at a
 goal region, and random actions often leave it where it started. When the start-spot episodes
 are the majority, the puck sits at its start in about half of all frames, and the median, so the
 background DRM starts from, has the puck drawn in. This script prints, per ``exploration.npz``,
-how many pixels of the median are red (R - G > 0.3: the pucks of ``push`` and ``pusher_1``; a
-colour rule, not a label), how many episodes start the puck at its most common first position
-(within 1.5 px), and in what share of all frames it is there. ``--keep-start N --out PATH`` writes
+how many pixels of the median (of every fourth image; ``start_background`` takes 512 random
+ones, and the probes' ``red_drawn_by_bg`` shows DRM's first background red there too) are red
+(R - G > 0.3: the pucks of ``push`` and ``pusher_1``; a colour rule, not a label), how many
+episodes start the puck at its most common first position (within 1.5 px), and in what share of
+all frames it is there. ``--keep-start N --out PATH`` writes
 the same images with only the first N start-spot episodes kept (and every other episode, or the
 first ``--keep-other M``), for ``benchmarks/drm_discovery_probe.py``.
 
