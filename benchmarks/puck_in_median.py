@@ -10,9 +10,9 @@ how many pixels of the median (of every fourth image; ``start_background`` takes
 ones, and the probes' ``red_drawn_by_bg`` shows DRM's first background red there too) are red
 (R - G > 0.3: the pucks of ``push`` and ``pusher_1``; a colour rule, not a label), how many
 episodes start the puck at its most common first position (within 1.5 px), and in what share of
-all frames it is there. ``--keep-start N --out PATH`` writes
-the same images with only the first N start-spot episodes kept (and every other episode, or the
-first ``--keep-other M``), for ``benchmarks/drm_discovery_probe.py``.
+all frames it is there. ``--keep-start N --out PATH`` writes the same images with only the first
+N start-spot episodes kept (and every other episode, or the first ``--keep-other M``), for
+``benchmarks/drm_discovery_probe.py``.
 
     .venv/bin/python benchmarks/puck_in_median.py runs/*/exploration.npz
     .venv/bin/python benchmarks/puck_in_median.py runs/X/exploration.npz --keep-start 8 --out /tmp/fewstart.npz
@@ -33,6 +33,11 @@ SPOT_PX = 1.5
 def red_mask(images: np.ndarray) -> np.ndarray:
     rgb = images.astype(np.float32) / 255.0
     return rgb[..., 0] - rgb[..., 1] > 0.3
+
+
+def red_px_in_median(images: np.ndarray) -> int:
+    """Red pixels of the per-pixel median of every fourth of the uint8 (N, H, W, 3) ``images``."""
+    return int(red_mask(np.median(images[::4], axis=0).astype(np.uint8)).sum())
 
 
 def puck_centres(red: np.ndarray) -> np.ndarray:
@@ -64,10 +69,8 @@ def main() -> None:
         near = np.linalg.norm(first[:, None] - first[None], axis=-1) < SPOT_PX
         spot = first[near.sum(1).argmax()]
         starts_there = np.linalg.norm(first - spot, axis=-1) < SPOT_PX
-        median = np.median(images[::4], axis=0).astype(np.uint8)
         print(json.dumps({
-            "exploration": path, "episodes": len(episodes),
-            "red_px_in_median": int(red_mask(median).sum()),
+            "exploration": path, "episodes": len(episodes), "red_px_in_median": red_px_in_median(images),
             "episodes_starting_at_start_spot": int(starts_there.sum()),
             "frames_puck_at_start_spot": round(float((np.linalg.norm(centres - spot, axis=-1) < SPOT_PX).mean()), 3),
         }), flush=True)
@@ -76,9 +79,9 @@ def main() -> None:
                                            np.flatnonzero(~starts_there)[: args.keep_other]]))
             subset = episodes[keep].reshape(-1, *images.shape[1:])
             np.savez(args.out, images=subset)
-            print(json.dumps({"wrote": args.out, "episodes": len(keep), "start_spot_episodes": min(args.keep_start,
-                              int(starts_there.sum())), "red_px_in_median": int(red_mask(
-                                  np.median(subset[::4], axis=0).astype(np.uint8)).sum())}), flush=True)
+            print(json.dumps({"wrote": args.out, "episodes": len(keep),
+                              "start_spot_episodes": min(args.keep_start, int(starts_there.sum())),
+                              "red_px_in_median": red_px_in_median(subset)}), flush=True)
 
 
 if __name__ == "__main__":

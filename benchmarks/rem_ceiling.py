@@ -148,9 +148,8 @@ def main() -> None:
     steps = args.steps or config.budget.epochs * config.budget.rem_steps_per_epoch
     split = args.episodes
     moved = np.linalg.norm(states[:, -1, 3:5] - states[:, 0, 3:5], axis=-1)  # the first object's planar travel
-    metres = states
     flat = states[:split].reshape(-1, states.shape[-1])
-    states = (states - flat.mean(0)) / np.maximum(flat.std(0), 1e-6)
+    standardised = (states - flat.mean(0)) / np.maximum(flat.std(0), 1e-6)
     window = last_rem_episodes(args.run, method, config, scene, args.window)
     last_trained_on = last_rem_episodes(args.run, method, config, scene, REM_EPISODES)  # the run's REM's last data
     common = {"run": args.run, "episodes": args.episodes, "held_out": args.held_out, "window": len(window), "k": method.rem.k,
@@ -159,12 +158,12 @@ def main() -> None:
     rems = {"run": method.rem,
             "window": fresh_rem(latents.shape[-1], scene.horizon, config.rem, window, steps, args.seed),
             "latent": fresh_rem(latents.shape[-1], scene.horizon, config.rem, latents[:split], steps, args.seed),
-            "state": fresh_rem(states.shape[-1], scene.horizon, config.rem, states[:split], steps, args.seed)}
-    trained_on = {"run": last_trained_on, "window": window, "latent": latents[:split], "state": states[:split]}
-    held_out = {"run": latents[split:], "window": latents[split:], "latent": latents[split:], "state": states[split:]}
+            "state": fresh_rem(states.shape[-1], scene.horizon, config.rem, standardised[:split], steps, args.seed)}
+    trained_on = {"run": last_trained_on, "window": window, "latent": latents[:split], "state": standardised[:split]}
+    held_out = {name: latents[split:] for name in ("run", "window", "latent")} | {"state": standardised[split:]}
     for name, rem in rems.items():
         print(json.dumps({**common, "rem": name, **scores(rem, trained_on[name], held_out[name], args.seed)}), flush=True)
-    threshold = distance_threshold_scores(metres[:split], metres[split:], method.rem.k, config.rem.negative_factor,
+    threshold = distance_threshold_scores(states[:split], states[split:], method.rem.k, config.rem.negative_factor,
                                           args.seed)
     print(json.dumps({**common, "rem": "state_distance_threshold", **threshold}), flush=True)
 

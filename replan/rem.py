@@ -18,8 +18,8 @@ Choices where the paper is silent:
 Measured (``benchmarks/rem_ceiling.py``, README "Training REPlan"): on fresh episodes of a trained
 ``quick`` policy, a REM trained on DRM's latents scores within 0.021 of the same REM trained on
 the simulator's true state, and reaches 0.86 on ``pusher_1``; on ``push``'s 100-step episodes even
-the true state's REM scores 0.76 (from 256 episodes) under these time-based labels. A run's own REM, trained on its last
-``REM_EPISODES`` (agent.py) episodes, scores 0.76-0.78 on ``pusher_1``.
+the true state's REM scores 0.76 (from 256 episodes) under these time-based labels. A run's own
+REM, trained on its last ``REM_EPISODES`` (agent.py) episodes, scores 0.76-0.78 on ``pusher_1``.
 """
 
 from __future__ import annotations
