@@ -133,6 +133,11 @@ class RunConfig:
     # goal region (sims/sampling.py), so a puck that always starts in one spot (pusher_1) is seen
     # elsewhere and DRM can tell it from the background; "task" keeps the task's start region
     exploration_object_starts: str = "start_or_goal"
+    # with "start_or_goal", the probability that an object starts in its goal region. At 0.5 a
+    # seed's coin flips can start most episodes at the task's start (pusher_1 seeds 1 and 2: 23
+    # and 21 of 40), where random actions often leave the puck, and the images' per-pixel median,
+    # DRM's first background, then holds the puck (benchmarks/puck_in_median.py)
+    exploration_goal_start_probability: float = 0.5
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
@@ -246,6 +251,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if config.exploration_object_starts not in OBJECT_STARTS:
         raise ConfigError(f"exploration_object_starts must be one of {', '.join(OBJECT_STARTS)}, "
                           f"got {config.exploration_object_starts!r}")
+    if not 0.0 <= config.exploration_goal_start_probability <= 1.0:
+        raise ConfigError(f"exploration_goal_start_probability must be between 0 and 1, "
+                          f"got {config.exploration_goal_start_probability!r}")
     if config.drm.restarts < 0 or config.drm.restart_check_step < 1:
         raise ConfigError(f"drm.restarts must be >= 0 and drm.restart_check_step >= 1, got "
                           f"{config.drm.restarts} and {config.drm.restart_check_step}")

@@ -97,8 +97,9 @@ class Episodes:
 
 
 def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generator,
-                   object_starts: str = "task") -> np.ndarray:
-    obs, _ = envs.reset(seed=seeds, options={"object_starts": object_starts})
+                   object_starts: str = "task", goal_start_probability: float = 0.5) -> np.ndarray:
+    obs, _ = envs.reset(seed=seeds, options={"object_starts": object_starts,
+                                             "goal_start_probability": goal_start_probability})
     images = [obs["observation"]]
     policy = StickyRandomActions(len(seeds), envs.single_action_space.shape[0], rng)
     for _ in range(horizon):
@@ -347,7 +348,8 @@ def _exploration_images(folder: RunFolder, envs, config: RunConfig, horizon: int
     seed_rng = np.random.default_rng([config.seed, 1])
     for _ in tqdm(range(0, episodes, n), desc="exploration", unit="batch", disable=not progress):
         seeds = [int(s) for s in seed_rng.integers(0, 2**31 - 1, size=n)]
-        batches.append(explore_images(envs, seeds, horizon, rng, config.exploration_object_starts))
+        batches.append(explore_images(envs, seeds, horizon, rng, config.exploration_object_starts,
+                                      config.exploration_goal_start_probability))
     images = np.concatenate(batches)
     with atomic_path(path) as tmp:
         np.savez(tmp, images=images)

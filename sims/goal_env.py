@@ -16,9 +16,9 @@
 - ``compute_reward`` is sparse (0 on success, -1 otherwise), vectorised over leading axes.
   Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
   goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.
-- ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator) and
+- ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator),
   ``object_starts`` (``"task"``, or ``"start_or_goal"``: objects may also start in their goal
-  region; ``sims/sampling.py``).
+  region; ``sims/sampling.py``) and ``goal_start_probability`` (how often they do; 0.5).
 - ``episode_for_reset`` / ``start_distances``: the episode a reset seed plays and its start
   object-goal distance, found without a simulator (result tables compare final distances with it).
 - The goal image is rendered at reset with the goal objects at their goals and the robot at its
@@ -57,9 +57,10 @@ def _episode_seed(rng: np.random.Generator) -> int:
     return int(rng.integers(2**31 - 1))
 
 
-def episode_for_reset(scene: Scene, seed: int, object_starts: str = "task") -> Episode:
+def episode_for_reset(scene: Scene, seed: int, object_starts: str = "task",
+                      goal_start_probability: float = 0.5) -> Episode:
     """The episode ``GoalEnv.reset(seed=seed)`` plays, found without a simulator."""
-    return sample_episode(scene, _episode_seed(seeding.np_random(seed)[0]), object_starts)
+    return sample_episode(scene, _episode_seed(seeding.np_random(seed)[0]), object_starts, goal_start_probability)
 
 
 def start_distances(scene: Scene, seeds) -> list[float]:
@@ -204,8 +205,9 @@ class ReplanGoalEnv(gym.Env):
         episode_seed = _episode_seed(self.np_random)
         if options and "episode_seed" in options:
             episode_seed = int(options["episode_seed"])
-        object_starts = (options or {}).get("object_starts", "task")
-        self.episode = sample_episode(self.scene, episode_seed, object_starts)
+        options = options or {}
+        self.episode = sample_episode(self.scene, episode_seed, options.get("object_starts", "task"),
+                                      float(options.get("goal_start_probability", 0.5)))
         # before the states below are built: their fingers follow the gripper, not last episode's
         self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose

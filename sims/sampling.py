@@ -12,8 +12,10 @@ An :class:`Episode` holds everything a backend needs to reset: each object's pos
 - ``on:`` placements put the goal on top of a fixed object (pick_place: cube on its base).
 
 ``object_starts="start_or_goal"`` (a reset option, for data collection) moves each movable object
-that has a goal region, half the time, to a free point of that region instead of its start: in ``pusher_1`` the puck otherwise starts within 1 cm of one spot, so
-images of random exploration never show it anywhere else.
+that has a goal region, with probability ``goal_start_probability`` (default one half), to a free
+point of that region instead of its start: in ``pusher_1`` the puck otherwise starts within 1 cm
+of one spot, so images of random exploration never show it anywhere else. Episodes moved at a
+probability are moved, to the same points, at every higher one (one uniform draw decides).
 """
 
 from __future__ import annotations
@@ -87,10 +89,13 @@ def _free(scene: Scene, x, y, radius, placed: dict[str, tuple[float, float, floa
     return all(math.hypot(x - px, y - py) >= radius + pr + CLEARANCE_M for px, py, pr in placed.values())
 
 
-def sample_episode(scene: Scene, seed: int, object_starts: str = "task") -> Episode:
+def sample_episode(scene: Scene, seed: int, object_starts: str = "task",
+                   goal_start_probability: float = 0.5) -> Episode:
     """The episode of ``seed``: initial object poses and the goal. Deterministic, sim-agnostic."""
     if object_starts not in OBJECT_STARTS:
         raise ValueError(f"unknown object_starts {object_starts!r}; choose one of {', '.join(OBJECT_STARTS)}")
+    if not 0.0 <= goal_start_probability <= 1.0:
+        raise ValueError(f"goal_start_probability must be in [0, 1], got {goal_start_probability!r}")
     rng = np.random.default_rng(seed)
     placed: dict[str, tuple[float, float, float]] = {}  # name -> (x, y, footprint radius)
     poses: dict[str, ObjectPose] = {}
@@ -138,19 +143,20 @@ def sample_episode(scene: Scene, seed: int, object_starts: str = "task") -> Epis
             row = [gx, gy, obj.half_height]
         goal_rows.append(row[: scene.goal_dim_per_target])
     if object_starts == "start_or_goal":
-        _move_starts_into_goal_regions(scene, seed, poses, placed)
+        _move_starts_into_goal_regions(scene, seed, poses, placed, goal_start_probability)
     return Episode(seed=seed, objects=poses, goal=np.array(goal_rows, dtype=np.float64))
 
 
-def _move_starts_into_goal_regions(scene: Scene, seed: int, poses: dict, placed: dict) -> None:
-    """``object_starts="start_or_goal"``: each movable object with a goal region moves, half the
-    time, to a free point of that region (its own generator, so the episode's other draws and its
-    goal stay those of ``"task"``; the goal was sampled for the original start)."""
+def _move_starts_into_goal_regions(scene: Scene, seed: int, poses: dict, placed: dict,
+                                   probability: float) -> None:
+    """``object_starts="start_or_goal"``: each movable object with a goal region moves, with
+    ``probability``, to a free point of that region (its own generator, so the episode's other
+    draws and its goal stay those of ``"task"``; the goal was sampled for the original start)."""
     rng = np.random.default_rng([seed, 2])
     ee_xy = scene.robot.ee_start
     for placement in scene.goal.placements:
         obj = scene.object(placement.object)
-        if obj.fixed or placement.sample is None or rng.random() >= 0.5:
+        if obj.fixed or placement.sample is None or rng.random() >= probability:
             continue
         others = {name: spot for name, spot in placed.items() if name != obj.name}
         for _ in range(MAX_TRIES):

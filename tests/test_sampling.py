@@ -36,6 +36,22 @@ def test_start_or_goal_moves_pusher_1s_puck_into_its_goal_region_half_the_time()
     assert 0.35 * len(SEEDS) < moved < 0.65 * len(SEEDS)
 
 
+def test_a_higher_goal_start_probability_moves_more_pucks_and_keeps_the_ones_already_moved():
+    scene = load_task("pusher_1")
+    goal_region = scene.goal.placements[0].sample
+    moved = {}
+    for probability in (0.0, 0.5, 0.75, 1.0):
+        episodes = [sample_episode(scene, seed, "start_or_goal", probability) for seed in SEEDS]
+        moved[probability] = {e.seed: e.objects["puck"] for e in episodes
+                              if _inside(np.array(e.objects["puck"].position[:2]), goal_region)}
+    assert moved[0.0] == {} and len(moved[1.0]) == len(SEEDS)
+    assert 0.6 * len(SEEDS) < len(moved[0.75]) < 0.9 * len(SEEDS)
+    for lower, higher in ((0.5, 0.75), (0.75, 1.0)):  # same puck spots: only the share changes
+        assert all(moved[higher][seed] == pose for seed, pose in moved[lower].items())
+    with pytest.raises(ValueError, match="goal_start_probability must be in"):
+        sample_episode(scene, 0, "start_or_goal", 1.5)
+
+
 def test_the_default_is_the_task_distribution_and_unknown_values_are_refused():
     scene = load_task("push")
     for seed in range(20):
@@ -78,5 +94,11 @@ def test_a_runs_exploration_episodes_start_where_its_config_says():
                 explore_images(envs, [seed], 1, rng, mode)
                 starts[mode].append(_inside(np.array(envs.envs[0].episode.objects["puck"].position[:2]), region))
         assert not any(starts["task"]) and any(starts["start_or_goal"])
+        rng = np.random.default_rng(0)
+        for seed in range(4):  # the run's probability reaches the environments' resets
+            explore_images(envs, [seed], 1, rng, "start_or_goal", goal_start_probability=1.0)
+            assert _inside(np.array(envs.envs[0].episode.objects["puck"].position[:2]), region)
     finally:
         envs.close()
+    with pytest.raises(ConfigError, match="exploration_goal_start_probability must be between 0 and 1"):
+        build_config("replan", "pusher_1", "pybullet", 0, "smoke", overrides={"exploration_goal_start_probability": 2})
