@@ -294,6 +294,10 @@ def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
     drm = build_config("replan", "pusher_1", "pybullet", 0, "quick",
                        overrides=load_overrides(path.with_name("drm_restarts.yaml"))).drm
     assert (drm.sigma, drm.where_warmup_steps, drm.restarts, drm.restart_check_step) == (0.15, 0, 2, 3000)
+    config = build_config("replan", "pusher_1", "pybullet", 0, "quick",
+                          overrides=load_overrides(path.with_name("goal_start_075.yaml")))
+    assert (config.exploration_object_starts, config.exploration_goal_start_probability) == ("start_or_goal", 0.75)
+    assert config.drm == build_config("replan", "pusher_1", "pybullet", 0, "quick").drm
 
 
 @pytest.mark.parametrize("budget, size", [("quick", 64), ("paper", 128)])

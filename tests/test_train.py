@@ -112,7 +112,8 @@ def test_report_shows_where_an_unfinished_run_stopped(tmp_path, capsys):
 
 def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
     rows = [{"epoch": 1, "env_steps": 200, "wall_s": 60.0, "eval/success_rate": 0.0, "eval/final_distance": 0.2}]
-    for name, overrides in [("tuned", {"drm": {"sigma": 0.1, "where_warmup_steps": 400}}), ("stock", None)]:
+    for name, overrides in [("tuned", {"drm": {"sigma": 0.1, "where_warmup_steps": 400},
+                                       "exploration_goal_start_probability": 0.75}), ("stock", None)]:
         run = tmp_path / name
         run.mkdir()
         config = build_config("replan", "push", "sapien", 0, "quick", overrides=overrides)
@@ -129,6 +130,8 @@ def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
     assert [row[column] for row in cells] == ["sigma=0.1, where_warmup_steps=400", "defaults"]
     column = header.index("DRM restarts made")
     assert [row[column] for row in cells] == ["1", "-"]  # the stock run stopped before its eval.json
+    column = header.index("exploration starts")
+    assert [row[column] for row in cells] == ["start_or_goal (goal 0.75)", "start_or_goal"]
 
 
 def test_report_lists_a_run_stopped_before_its_first_evaluation_by_its_diagnostics(tmp_path, capsys):
