@@ -136,7 +136,8 @@ class RunConfig:
     # with "start_or_goal", the probability that an object starts in its goal region. At 0.5 a
     # seed's coin flips can start most episodes at the task's start (pusher_1 seeds 1 and 2: 23
     # and 21 of 40), where random actions often leave the puck, and the images' per-pixel median,
-    # DRM's first background, then holds the puck (benchmarks/puck_in_median.py)
+    # DRM's first background, may then hold the puck (benchmarks/puck_in_median.py). 0.75 did not
+    # make discovery reliable (README "Training REPlan", 2026-12-20), so 0.5 stays the default
     exploration_goal_start_probability: float = 0.5
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
