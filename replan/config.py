@@ -39,7 +39,7 @@ from replan.her import HERConfig
 from replan.planner import PlannerConfig
 from replan.rem import REMConfig
 from replan.td3 import TD3Config
-from sims.sampling import OBJECT_STARTS
+from sims.sampling import GOAL_START_PROBABILITY, OBJECT_STARTS
 from sims.vector import SIM_BACKEND_CHOICES as SIM_BACKENDS
 
 if TYPE_CHECKING:
@@ -138,7 +138,7 @@ class RunConfig:
     # and 21 of 40), where random actions often leave the puck, and the images' per-pixel median,
     # DRM's first background, may then hold the puck (benchmarks/puck_in_median.py). 0.75 did not
     # make discovery reliable (README "Training REPlan", 2026-12-20), so 0.5 stays the default
-    exploration_goal_start_probability: float = 0.5
+    exploration_goal_start_probability: float = GOAL_START_PROBABILITY
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration

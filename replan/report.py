@@ -15,6 +15,7 @@ from pathlib import Path
 
 from replan.drm_warm_start import DRM_METHODS
 from replan.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION
+from sims.sampling import GOAL_START_PROBABILITY
 
 # (column title, file, key, format); a missing key prints as "-"
 COLUMNS = [
@@ -100,8 +101,8 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     config = yaml.safe_load((path / CONFIG).read_text()) if (path / CONFIG).is_file() else {}
     config.setdefault("latent_scaling", "none")  # run folders from before the option: the raw latent
     config.setdefault("exploration_object_starts", "task")  # and before this one: the task's starts
-    goal_start_probability = config.get("exploration_goal_start_probability", 0.5)
-    if config["exploration_object_starts"] == "start_or_goal" and goal_start_probability != 0.5:
+    goal_start_probability = config.get("exploration_goal_start_probability", GOAL_START_PROBABILITY)
+    if config["exploration_object_starts"] == "start_or_goal" and goal_start_probability != GOAL_START_PROBABILITY:
         config["exploration_object_starts"] += f" (goal {goal_start_probability:g})"
     if config.get("method") not in DRM_STATE_LATENT_METHODS:
         config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)

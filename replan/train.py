@@ -49,6 +49,7 @@ from replan.run_folder import (
     write_json,
     write_text,
 )
+from sims.sampling import GOAL_START_PROBABILITY
 from sims.tasks import resolve_task
 
 REPRESENTATION_CHUNK = 250
@@ -97,7 +98,7 @@ class Episodes:
 
 
 def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generator,
-                   object_starts: str = "task", goal_start_probability: float = 0.5) -> np.ndarray:
+                   object_starts: str = "task", goal_start_probability: float = GOAL_START_PROBABILITY) -> np.ndarray:
     obs, _ = envs.reset(seed=seeds, options={"object_starts": object_starts,
                                              "goal_start_probability": goal_start_probability})
     images = [obs["observation"]]

@@ -41,7 +41,7 @@ from sims.backend import Backend, SimState
 from sims.camera import CameraModel
 from sims.kinematics import GRIPPER_DOWN, SerialChain, pose_matrix
 from sims.robot_assets import ARM_JOINTS, BASE_LINK, EE_LINK, FINGER_OPEN_M, panda_urdf
-from sims.sampling import Episode, sample_episode, start_goal_distance
+from sims.sampling import GOAL_START_PROBABILITY, Episode, sample_episode, start_goal_distance
 from sims.scene import Scene
 
 SIMULATORS = ("pybullet", "sapien")
@@ -58,7 +58,7 @@ def _episode_seed(rng: np.random.Generator) -> int:
 
 
 def episode_for_reset(scene: Scene, seed: int, object_starts: str = "task",
-                      goal_start_probability: float = 0.5) -> Episode:
+                      goal_start_probability: float = GOAL_START_PROBABILITY) -> Episode:
     """The episode ``GoalEnv.reset(seed=seed)`` plays, found without a simulator."""
     return sample_episode(scene, _episode_seed(seeding.np_random(seed)[0]), object_starts, goal_start_probability)
 
@@ -207,7 +207,7 @@ class ReplanGoalEnv(gym.Env):
             episode_seed = int(options["episode_seed"])
         options = options or {}
         self.episode = sample_episode(self.scene, episode_seed, options.get("object_starts", "task"),
-                                      float(options.get("goal_start_probability", 0.5)))
+                                      float(options.get("goal_start_probability", GOAL_START_PROBABILITY)))
         # before the states below are built: their fingers follow the gripper, not last episode's
         self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose

@@ -31,6 +31,7 @@ CLEARANCE_M = 0.01
 EE_CLEARANCE_M = 0.03  # objects and goals keep this far from the end effector's start
 MAX_TRIES = 10_000
 OBJECT_STARTS = ("task", "start_or_goal")
+GOAL_START_PROBABILITY = 0.5  # how often "start_or_goal" moves an object, by default
 
 
 class SamplingError(RuntimeError):
@@ -90,7 +91,7 @@ def _free(scene: Scene, x, y, radius, placed: dict[str, tuple[float, float, floa
 
 
 def sample_episode(scene: Scene, seed: int, object_starts: str = "task",
-                   goal_start_probability: float = 0.5) -> Episode:
+                   goal_start_probability: float = GOAL_START_PROBABILITY) -> Episode:
     """The episode of ``seed``: initial object poses and the goal. Deterministic, sim-agnostic."""
     if object_starts not in OBJECT_STARTS:
         raise ValueError(f"unknown object_starts {object_starts!r}; choose one of {', '.join(OBJECT_STARTS)}")
