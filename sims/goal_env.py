@@ -202,10 +202,10 @@ class ReplanGoalEnv(gym.Env):
     def _begin_reset(self, seed: int | None, options: dict | None) -> None:
         super().reset(seed=seed)
         self._check_open()
-        episode_seed = _episode_seed(self.np_random)
-        if options and "episode_seed" in options:
-            episode_seed = int(options["episode_seed"])
         options = options or {}
+        episode_seed = _episode_seed(self.np_random)  # drawn either way: the generator moves on alike
+        if "episode_seed" in options:
+            episode_seed = int(options["episode_seed"])
         self.episode = sample_episode(self.scene, episode_seed, options.get("object_starts", "task"),
                                       float(options.get("goal_start_probability", GOAL_START_PROBABILITY)))
         # before the states below are built: their fingers follow the gripper, not last episode's
