@@ -12,7 +12,9 @@ episode, an evaluation every 25 epochs) and its 10 evaluation goals of seed 0 (r
 beside the README's "Results" rows; ``--episodes`` and ``--updates-per-episode`` given with it
 replace just that number (the README's 10x-episodes and 4x-updates runs). Unlike those runs it gets the task's sparse reward from the
 true object positions, no exploration or representation stage, and HER's ``future`` goals only
-(k = 4, as below; the runs' generated goals are latents):
+(k = 4, as below; the runs' generated goals are latents); after the warm-up ours acts with
+N(0, 0.1) noise alone unless ``--random-action-p`` gives it the runs' epsilon-random actions
+(``RunConfig.random_action_p``, 0.2 there; SB3's TD3 has no such option, so it is ours only):
 
     .venv/bin/python benchmarks/td3_her_reach.py --task pusher_1 --quick-budget --methods ours --seeds 0
 
@@ -144,6 +146,8 @@ def train_ours(seed: int, args, eval_seeds, progress: tqdm) -> dict:
                 action = rng.uniform(-1.0, 1.0, size=action_dim).astype(np.float32)
             else:
                 action = agent.select_action(obs["observation"], obs["desired_goal"], rng)
+                if args.random_action_p > 0 and rng.random() < args.random_action_p:  # as replan.train does
+                    action = rng.uniform(-1.0, 1.0, size=action_dim).astype(np.float32)
             ep_goal[t], ep_action[t] = obs["desired_goal"], action
             obs, _, terminated, truncated, _ = env.step(action)
             ep_obs[t + 1], ep_achieved[t + 1] = obs["observation"], obs["achieved_goal"]
@@ -331,6 +335,9 @@ def main(argv=None) -> int:
                         help="the quick budget's RL part and goals (replan.config.BUDGETS['quick']: "
                              "300 episodes, 6 random, 100 updates each, 10 goals every 50; --episodes and "
                              "--updates-per-episode replace those numbers only)")
+    parser.add_argument("--random-action-p", type=float, default=0.0,
+                        help="ours only: after the warm-up, each action is uniform random with this probability, "
+                             "as the training runs' random_action_p (0.2) does; default 0, SB3's TD3 has no such option")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--sb3-normalize", choices=("vecnormalize", "none"), default="vecnormalize")
     parser.add_argument("--out", type=Path, default=None,
@@ -357,9 +364,12 @@ def main(argv=None) -> int:
     horizon = probe.unwrapped.scene.horizon
     probe.close()
     if args.episodes < 1 or args.eval_every < 1 or args.eval_episodes < 1 or args.warmup_episodes < 0 \
-            or (args.updates_per_episode is not None and args.updates_per_episode < 1):
+            or (args.updates_per_episode is not None and args.updates_per_episode < 1) \
+            or not 0.0 <= args.random_action_p <= 1.0:
         parser.error("--episodes, --eval-every, --eval-episodes and --updates-per-episode must be >= 1, "
-                     "--warmup-episodes >= 0")
+                     "--warmup-episodes >= 0, --random-action-p in [0, 1]")
+    if args.random_action_p > 0 and "sb3" in args.methods:
+        parser.error("--random-action-p applies to ours only (SB3's TD3 has no such option): add --methods ours")
     if "sb3" in args.methods:
         try:
             import stable_baselines3  # noqa: F401
@@ -376,7 +386,7 @@ def main(argv=None) -> int:
               "updates_per_episode": args.updates_per_episode or horizon,
               "seeds": args.seeds, "eval_every": args.eval_every, "eval_reset": eval_seeds[0], "eval_episode_seeds": eval_seeds[1],
               "hidden": list(HIDDEN), "learning_rate": LEARNING_RATE, "batch_size": BATCH_SIZE,
-              "exploration_noise": EXPLORATION_NOISE, "her": {"strategy": "future", "n_sampled_goal": N_SAMPLED_GOAL},
+              "exploration_noise": EXPLORATION_NOISE, "random_action_p": args.random_action_p, "her": {"strategy": "future", "n_sampled_goal": N_SAMPLED_GOAL},
               "sb3_normalize": args.sb3_normalize, "torch_threads": torch.get_num_threads(),
               "command": " ".join([Path(sys.executable).name, *sys.argv])}
     runs = {method: {} for method in args.methods}
