@@ -60,7 +60,7 @@ import torch
 from tqdm import tqdm
 
 import sims
-from replan.config import BUDGETS
+from replan.config import BUDGETS, RunConfig
 from replan.her import HERConfig, HERReplayBuffer
 from replan.run_folder import atomic_path, write_text
 from replan.td3 import TD3, TD3Config
@@ -337,7 +337,8 @@ def main(argv=None) -> int:
                              "--updates-per-episode replace those numbers only)")
     parser.add_argument("--random-action-p", type=float, default=0.0,
                         help="ours only: after the warm-up, each action is uniform random with this probability, "
-                             "as the training runs' random_action_p (0.2) does; default 0, SB3's TD3 has no such option")
+                             f"as the training runs' random_action_p ({RunConfig().random_action_p}) does; default 0, "
+                             "SB3's TD3 has no such option")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--sb3-normalize", choices=("vecnormalize", "none"), default="vecnormalize")
     parser.add_argument("--out", type=Path, default=None,
