@@ -16,7 +16,7 @@ There is no public code. What this follows, and nothing else:
   recode the representations to generate unseen goals" for the agent to practise on; its manifold
   "maintains consistency with the physical position, which is beneficial for reward calculation".
 
-On this benchmark's training loop (``replan/train.py``):
+On this benchmark's training loop (``harness/train.py``):
 
 - Representation: REPlan's DRM (``replan/drm.py``, the run's ``config.drm``) with
   ``robot_branch = False`` (``build_config`` sets it for ``--method dr-grl`` and refuses an
@@ -47,7 +47,7 @@ On this benchmark's training loop (``replan/train.py``):
   within a slot makes it indifferent to which (and how many) cells the arm's links occupy. It
   fails when two things look alike (same prototype: their centres are averaged) or when a cell's
   z^what lies near a boundary between prototypes (it can flicker between two slots).
-- Policy: TD3 (``replan/td3.py``, ``config.td3``) on (z, z_g) with the reward
+- Policy: TD3 (``rlcore/td3.py``, ``config.td3``) on (z, z_g) with the reward
 
       r(s_{t+1}, g) = -|| P(z_{t+1}) - P(z_g) ||_2
 
@@ -57,7 +57,7 @@ On this benchmark's training loop (``replan/train.py``):
   L2 norm is RIG's (DR-GRL is presented as RIG's successor); ``reward_norm: l1`` gives REPlan's.
   No intrinsic bonus.
 - No planning: the policy pursues the goal image's latent z_g for the whole episode.
-- Relabelling: the shared ``replan.her.HERReplayBuffer`` with the run's ``config.her``: future
+- Relabelling: the shared ``rlcore.her.HERReplayBuffer`` with the run's ``config.her``: future
   achieved latents (``future_p``) and generated goals (``generated_p``) made as the abstract
   describes, by recombining representations: each slot of a generated goal comes from a
   different seen latent drawn at random (the exploration latents plus the latest collected ones),
@@ -67,19 +67,19 @@ On this benchmark's training loop (``replan/train.py``):
   has no canvas for a recombined background, and the slots are already valid latents.
 
 Diagnostics (``diagnose``, on the same held-out random-exploration images as REPlan's:
-``replan.diagnose.collect_labelled``, seed 12345; the labels are for evaluation only):
+``studies.diagnose.collect_labelled``, seed 12345; the labels are for evaluation only):
 
 - ``reconstruction_mse``; ``foreground_iou``: the present cells' mask (> 0.5) against the robot
   and the goal objects together (everything that moves, which is what the cells must explain
   here); ``robot_coverage``: the fraction of the robot's pixels under a present cell;
 - ``robot_iou`` is not reported: without a robot branch there is no robot mask;
 - with objects: ``object_position_error_m`` / ``object_position_spread_m`` (the shared linear
-  probe, ``replan.diagnose.object_position_scores``, from every slot's centre); the object slot(s)
+  probe, ``studies.diagnose.object_position_scores``, from every slot's centre); the object slot(s)
   are the ``n_objects`` slots whose centres fall on the objects most often on the even
-  episodes, and on the odd ones ``object_cell_hit_rate`` (``replan.diagnose.cell_hit_rate``) and
+  episodes, and on the odd ones ``object_cell_hit_rate`` (``studies.diagnose.cell_hit_rate``) and
   ``object_iou`` (those slots' cells' mask against the objects) measure them, ``object_slot``
   names the (first) slot;
-- Fig. 5 sweeps (``replan/consistency.py``): Spearman's rho of latent (slot centres) against
+- Fig. 5 sweeps (``rlcore/consistency.py``): Spearman's rho of latent (slot centres) against
   physical distance over the object sweep and over the robot sweep (the robot is in the slots
   too), and ``drm_consistency.png``; ``drgrl_decomposition.png``: image, reconstruction, cells'
   mask, background, and the slot centres drawn on the image.
@@ -88,25 +88,34 @@ Diagnostics (``diagnose``, on the same held-out random-exploration images as REP
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from replan.config import ConfigError, RunConfig
-from replan.drm import DRM, decomposition_health, images_to_tensor, train_drm
-from replan.method import EnvSpec, Method, PursuesTheGoal, freeze
-from replan.td3 import TD3
+from replan.drm import DRM, decomposition_health, train_drm
+from rlcore.consistency import distance_rank_correlation, embed_2d, object_sweep, robot_sweep
+from rlcore.conv import images_to_tensor
+from rlcore.errors import ConfigError
+from rlcore.method import EnvSpec, Method, PursuesTheGoal, freeze
+from rlcore.plots import consistency_embeddings, plt, save
+from rlcore.probes import DIAGNOSE_SEED, cell_hit_rate, collect_labelled, iou, object_position_scores
+from rlcore.registry import config_section, register_method
+from rlcore.td3 import TD3
+
+if TYPE_CHECKING:  # the harness builds the config; a method only reads it
+    from harness.config import RunConfig
 
 SLOT_ATTRIBUTES = ("where", "pres", "what")
 REWARD_NORMS = ("l2", "l1")
 GENERATED_GOALS = ("recombine", "seen")
 POOL_CAPACITY = 20_000  # seen latents for generated goals: the exploration ones + the latest collected
 ENCODE_BATCH = 64
-DIAGNOSE_SEED = 12345  # replan.diagnose.replan_diagnostics's held-out images
 EMPTY_SLOT_WEIGHT = 1e-3  # an empty slot reads centre 0 and its prototype's z^what
 
 
+@config_section("drgrl")
 @dataclass(frozen=True)
 class DRGRLConfig:
     slots: int = 4  # K appearance slots: k-means clusters of the present cells' z^what
@@ -155,8 +164,8 @@ def recombined_goals(pool: np.ndarray, n: int, slots: int, rng: np.random.Genera
     return by_slot[pick, np.arange(slots)].reshape(n, -1).astype(np.float32)
 
 
+@register_method("dr-grl", trains_drm=True, robot_branch=False)
 class DRGRL(PursuesTheGoal, Method):
-    name = "dr-grl"
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         if config.drm.robot_branch:
@@ -214,7 +223,7 @@ class DRGRL(PursuesTheGoal, Method):
 
         logits, whats = [], []
         for i in range(0, len(images), ENCODE_BATCH):
-            pres_logit, _, what = self.drm._cells(images_to_tensor(images[i: i + ENCODE_BATCH]))
+            pres_logit, _, what = self.drm.cell_latents(images_to_tensor(images[i: i + ENCODE_BATCH]))
             logits.append(pres_logit.flatten())
             whats.append(what.reshape(-1, what.shape[-1]))
         present, what = torch.cat(logits) > 0, torch.cat(whats)
@@ -237,7 +246,7 @@ class DRGRL(PursuesTheGoal, Method):
         chunks = []
         for i in range(0, len(images), ENCODE_BATCH):
             self.drm.eval()
-            pres_logit, where, what = self.drm._cells(images_to_tensor(images[i: i + ENCODE_BATCH]))
+            pres_logit, where, what = self.drm.cell_latents(images_to_tensor(images[i: i + ENCODE_BATCH]))
             chunks.append(slot_latent(pres_logit, where, what, self.prototypes).numpy())
         return np.concatenate(chunks).astype(np.float32)
 
@@ -266,8 +275,6 @@ class DRGRL(PursuesTheGoal, Method):
     @torch.no_grad()
     def diagnose(self, envs, config, images, figures):
         """The measurements of the module docstring, on one environment (``envs``: a 1-env vector env)."""
-        from replan.diagnose import _iou, cell_hit_rate, collect_labelled, object_position_scores
-
         env = envs.envs[0]
         data = collect_labelled(env, config.budget.diagnose_episodes, seed=DIAGNOSE_SEED)
         latents = self.encode(data["images"])
@@ -275,7 +282,7 @@ class DRGRL(PursuesTheGoal, Method):
         for i in range(0, len(data["images"]), ENCODE_BATCH):
             x = images_to_tensor(data["images"][i: i + ENCODE_BATCH])
             out = self.drm.encode(x)
-            pres_logit, _, what = self.drm._cells(x)
+            pres_logit, _, what = self.drm.cell_latents(x)
             weights = slot_assignment(pres_logit, what, self.prototypes)  # B,N,K
             alpha = out.mask_cells[:, :, 0].clamp(0, 1 - 1e-5)  # B,N,H,W (z^pres already applied)
             slot_masks.append(torch.stack([1 - torch.prod(1 - alpha * weights[:, :, k, None, None], dim=1)
@@ -285,7 +292,7 @@ class DRGRL(PursuesTheGoal, Method):
         cells, slot_masks = np.concatenate(cells), np.concatenate(slot_masks)
         moving = data["robot"] | data["objects"]
         scores = {"reconstruction_mse": float(np.concatenate(mse).mean()), "heldout_images": len(data["images"]),
-                  "foreground_iou": _iou(cells, moving),
+                  "foreground_iou": iou(cells, moving),
                   "robot_coverage": float((cells & data["robot"]).sum() / max(1, data["robot"].sum())),
                   "policy_episodes": 0}
         n_objects = self.spec.n_objects
@@ -299,7 +306,7 @@ class DRGRL(PursuesTheGoal, Method):
             columns = np.stack([[2 * k, 2 * k + 1] for k in chosen]).ravel()
             scores["object_slot"] = int(chosen[0])
             scores["object_cell_hit_rate"] = cell_hit_rate(centres[~fit][:, columns], data["objects"][~fit])
-            scores["object_iou"] = _iou(slot_masks[~fit][:, chosen].any(axis=1), data["objects"][~fit])
+            scores["object_iou"] = iou(slot_masks[~fit][:, chosen].any(axis=1), data["objects"][~fit])
         scores.update(self._consistency(env, DIAGNOSE_SEED, config.budget.diagnose_grid, figures))
         pick = np.linspace(0, len(data["images"]) - 1, min(4, len(data["images"]))).astype(int)
         self._decomposition_figure(data["images"][pick], latents[pick], figures / "drgrl_decomposition.png")
@@ -307,9 +314,6 @@ class DRGRL(PursuesTheGoal, Method):
 
     def _consistency(self, env, seed: int, n: int, figures) -> dict[str, float]:
         """Fig. 5 on the slot centres: the object sweep (when the task has objects) and the robot sweep."""
-        from replan.consistency import distance_rank_correlation, embed_2d, object_sweep, robot_sweep
-        from replan.figures import consistency_embeddings
-
         sweeps = {"robot (slot centres)": robot_sweep(env, seed, n)}
         if self.spec.n_objects:
             sweeps = {"object (slot centres)": object_sweep(env, seed, n), **sweeps}
@@ -329,8 +333,6 @@ class DRGRL(PursuesTheGoal, Method):
     def _decomposition_figure(self, images: np.ndarray, latents: np.ndarray, path) -> None:
         """Per image: the image, DRM's reconstruction, the cells' mask, the background, and the slots'
         centres on the image (one colour a slot, marker size by its number of cells; empty slots not drawn)."""
-        from replan.figures import plt, save
-
         with torch.no_grad():
             out = self.drm.encode(images_to_tensor(images))
         size = images.shape[1]

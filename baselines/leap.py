@@ -3,14 +3,14 @@
 LEAP plans in the latent space of a VAE: it chooses the subgoal latents z_1..z_N between the
 current latent z_0 = e(s) and the goal latent z_{N+1} = e(g) that a temporal difference model
 says are reachable one after the other, and hands them to a goal-conditioned policy one by one.
-On this benchmark's training loop (``replan/train.py``):
+On this benchmark's training loop (``harness/train.py``):
 
-- Representation: the beta-VAE of ``baselines/vae.py``, trained on the random-exploration images
+- Representation: the beta-VAE of ``rlcore/vae.py``, trained on the random-exploration images
   and then frozen, with the shared functions of RIG (``baselines.rig.fit_vae``, ``vae_health``,
   ``vae_diagnostics``); a state or goal image is its posterior mean mu(s). LEAP's latent is 16
   wide (REFERENCES.md): ``build_config`` gives ``--method leap`` ``vae.latent_dim = 16``
   (``config.VAE_LATENT_DIMS``; RIG keeps 4), and ``vae: {latent_dim: ...}`` still overrides it.
-- Distance: a vector-valued TDM (``baselines/tdm.py``, the run's ``config.tdm``; max_tau 25 per
+- Distance: a vector-valued TDM (``rlcore/tdm.py``, the run's ``config.tdm``; max_tau 25 per
   100 steps, LEAP's pusher) trained on the replay buffer's relabelled batches.
 - Planning (Sec. 4 of the paper): CEM over the N subgoal latents (``LEAPPlanner``, REPlan's
   ``CEMPlanner`` with LEAP's cost) maximises
@@ -27,7 +27,7 @@ On this benchmark's training loop (``replan/train.py``):
   latent (the first plan has N subgoals, the next N - 1 warm-started from the last N - 1 of the
   previous plan, ...); the policy pursues the first subgoal for t_n steps; the last segment
   pursues the goal itself (as REPlan, Algorithm 1).
-- Low-level policy: the shared TD3 (``replan/td3.py``, ``config.td3``) + HER (``config.her``;
+- Low-level policy: the shared TD3 (``rlcore/td3.py``, ``config.td3``) + HER (``config.her``;
   future achieved latents, and generated goals from the VAE prior, as RIG's) with the latent
   reward r = -||z_{t+1} - z_g||_1. The released LEAP computed its rewards from the simulator's
   state; here only images -> latents are seen.
@@ -61,19 +61,27 @@ Choices where the paper or its code is silent, or where this benchmark departs f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from baselines.rig import DIAGNOSE_SEED, VAERepresentation, decoded_subgoals_figure, vae_diagnostics
-from baselines.tdm import TDM, max_tau_for
-from replan.config import ConfigError, RunConfig
-from replan.method import EnvSpec, Method, PursuesSubgoals
 from replan.planner import CEMPlanner, PlannerConfig
-from replan.td3 import TD3
+from rlcore.errors import ConfigError
+from rlcore.method import EnvSpec, Method, PursuesSubgoals
+from rlcore.probes import DIAGNOSE_SEED, policy_rollouts
+from rlcore.registry import config_section, register_method
+from rlcore.td3 import TD3
+from rlcore.tdm import TDM, max_tau_for
+from rlcore.vae import VAERepresentation
+from rlcore.vae_diagnostics import decoded_subgoals_figure, vae_diagnostics
+
+if TYPE_CHECKING:  # the harness builds the config; a method only reads it
+    from harness.config import RunConfig
 
 REPROJECT_MODES = ("plan", "candidates")
 
 
+@config_section("leap")
 @dataclass(frozen=True)
 class LEAPConfig:
     n_subgoals: int = 3  # LEAP's pusher: 100 steps in 4 segments of max_tau = 25
@@ -131,8 +139,8 @@ class LEAPPlanner(CEMPlanner):
         return plan
 
 
+@register_method("leap", vae_latent_dim=16)
 class LEAP(VAERepresentation, PursuesSubgoals, Method):
-    name = "leap"
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         self._init_vae(config, spec, seed)
@@ -195,8 +203,6 @@ class LEAP(VAERepresentation, PursuesSubgoals, Method):
 
     def diagnose(self, envs, config, images, figures):
         """RIG's VAE measurements, then the decoded subgoals of one fresh episode of the trained policy."""
-        from replan.diagnose import policy_rollouts
-
         scores = vae_diagnostics(self.vae, self.spec.n_objects, envs, config, figures)
         rollouts, _ = policy_rollouts(self, envs, DIAGNOSE_SEED + 1, 1)
         episode, size = rollouts[0], self.spec.image_size

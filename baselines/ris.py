@@ -28,10 +28,10 @@ alone, conditioned on the goal. Three learners share one batch per update (Sec. 
   batch 256 (REFERENCES.md); gamma 0.99 and Polyak averaging (0.005, every update) of the critic
   and the actor from the released code.
 
-On this benchmark (``replan/train.py``): the representation is RIG's frozen beta-VAE
-(``baselines/vae.py`` and RIG's shared ``fit_vae`` / ``vae_health`` / ``vae_diagnostics``), so
+On this benchmark (``harness/train.py``): the representation is RIG's frozen beta-VAE
+(``rlcore/vae.py`` and RIG's shared ``fit_vae`` / ``vae_health`` / ``vae_diagnostics``), so
 states, goals and subgoals are posterior means mu(s); relabelling is the shared
-``replan.her.HERReplayBuffer`` with the run's ``config.her`` and RIG's generated goals from the
+``rlcore.her.HERReplayBuffer`` with the run's ``config.her`` and RIG's generated goals from the
 VAE prior N(0, I); the reward is RIG's latent distance r = -||z_{t+1} - z_g||_2. The released
 RIS computed a sparse reward from the simulator's state; here only images -> latents are seen.
 
@@ -64,18 +64,25 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import nn
 from torch.distributions import Laplace, Normal
 
-from baselines.rig import DIAGNOSE_SEED, VAERepresentation, decoded_subgoals_figure, vae_diagnostics
-from replan.config import RunConfig
-from replan.method import EnvSpec, Method
-from replan.td3 import mlp
+from rlcore.method import EnvSpec, Method
+from rlcore.probes import DIAGNOSE_SEED, policy_rollouts
+from rlcore.registry import config_section, register_method
+from rlcore.td3 import mlp
+from rlcore.vae import VAERepresentation
+from rlcore.vae_diagnostics import decoded_subgoals_figure, vae_diagnostics
+
+if TYPE_CHECKING:  # the harness builds the config; a method only reads it
+    from harness.config import RunConfig
 
 
+@config_section("ris")
 @dataclass(frozen=True)
 class RISConfig:
     hidden: tuple[int, ...] = (256, 256)
@@ -257,8 +264,8 @@ class RISAgent:
         self.total_updates = int(state["total_updates"])
 
 
+@register_method("ris")
 class RIS(VAERepresentation, Method):
-    name = "ris"
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         self._init_vae(config, spec, seed)
@@ -293,8 +300,6 @@ class RIS(VAERepresentation, Method):
 
     def diagnose(self, envs, config, images, figures):
         """RIG's VAE measurements, then pi_H's subgoals along one fresh episode of the trained policy."""
-        from replan.diagnose import policy_rollouts
-
         scores = vae_diagnostics(self.vae, self.spec.n_objects, envs, config, figures)
         rollouts, _ = policy_rollouts(self, envs, DIAGNOSE_SEED + 1, 1)
         episode, size, horizon = rollouts[0], self.spec.image_size, self.spec.horizon

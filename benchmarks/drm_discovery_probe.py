@@ -41,8 +41,8 @@ import torch.nn.functional as F
 import yaml
 from torch.distributions import Normal, kl_divergence
 
+from harness.drm_warm_start import WarmStartError, load_drm_source, warm_start
 from replan.drm import DRM, DRMConfig, decomposition_health, images_to_tensor, train_drm
-from replan.drm_warm_start import WarmStartError, load_drm_source, warm_start
 
 
 def main() -> None:
@@ -94,7 +94,7 @@ def main() -> None:
 
 
 def start_from_run(drm: DRM, run_folder: str, images: np.ndarray) -> None:
-    """A training run's DRM (``replan/drm_warm_start.py``, as ``drm_init_from`` starts one): the
+    """A training run's DRM (``harness/drm_warm_start.py``, as ``drm_init_from`` starts one): the
     glimpses, the robot branch and the step count (so the warm-ups and annealing are over) are the
     run's; the static background starts again at these images' median."""
     try:

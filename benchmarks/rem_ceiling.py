@@ -39,12 +39,12 @@ import json
 import numpy as np
 import torch
 
+from harness.run_folder import RunFolder
+from harness.train import load_trained, make_envs
 from replan.agent import REM_EPISODES
-from replan.diagnose import policy_rollouts
-from replan.her import HERReplayBuffer
 from replan.rem import REM, sample_pairs
-from replan.run_folder import RunFolder
-from replan.train import load_trained, make_envs
+from rlcore.her import HERReplayBuffer
+from rlcore.probes import policy_rollouts
 
 EPISODE_SEED_BASE = 70_000  # away from training, evaluation and diagnose's seeds
 
@@ -79,7 +79,7 @@ class TrueStateRecorder:
 
 def rollouts(method, envs: TrueStateRecorder, config, episodes: int, seed: int):
     """(latents, true states) of ``episodes`` fresh episodes of the policy acting as in training
-    (``replan.diagnose.policy_rollouts``, as diagnose's exploring REM score draws them)."""
+    (``studies.diagnose.policy_rollouts``, as diagnose's exploring REM score draws them)."""
     episodes_run, _ = policy_rollouts(method, envs, seed, episodes, explore=True, random_action_p=config.random_action_p)
     latents = np.concatenate([ep.latents for ep in episodes_run])
     states = np.stack(envs.states).reshape(episodes, latents.shape[1], -1)  # reset + every step, episode by episode

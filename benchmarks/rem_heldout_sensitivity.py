@@ -1,7 +1,7 @@
 """How much does diagnose's REM held-out accuracy move with nothing changed that should matter?
 
 ``replan-bench diagnose`` scores REM (``replan/rem.py``, Eq. 7-8) on the pairs of a few fresh
-episodes of the trained policy (``replan.diagnose.rem_scores``, 4 episodes at every budget). This
+episodes of the trained policy (``studies.diagnose.rem_scores``, 4 episodes at every budget). This
 script reloads a finished REPlan (or ablation) run and measures that score again:
 
 * on diagnose's own episode seeds, as loaded (what ``replan-bench diagnose`` writes);
@@ -26,8 +26,9 @@ import json
 
 import torch
 
-from replan.diagnose import POLICY_EPISODES, rem_scores
-from replan.train import load_trained, make_envs
+from harness.train import load_trained, make_envs
+from replan.diagnostics import rem_scores
+from rlcore.probes import POLICY_EPISODES
 
 DIAGNOSE_POLICY_SEED = 12346  # replan_diagnostics' seed (12345) + 1, as policy_scores gets it
 

@@ -5,10 +5,10 @@
 
 With ``--task`` (and ``--sim``) the same trainer runs on another task from ground-truth state: an
 upper bound for the image-based methods, which see only pixels. ``--quick-budget`` then gives it
-the ``quick`` budget's reinforcement-learning part (read from ``replan.config.BUDGETS``: 150
+the ``quick`` budget's reinforcement-learning part (read from ``harness.config.BUDGETS``: 150
 epochs of 2 episodes, the first 3 epochs random, 200 gradient steps per epoch, i.e. 100 per
 episode, an evaluation every 25 epochs) and its 10 evaluation goals of seed 0 (reset with
-``replan.train.evaluation_seeds(0, 10)``, as ``replan.train.evaluate`` does), so its numbers sit
+``harness.train.evaluation_seeds(0, 10)``, as ``harness.train.evaluate`` does), so its numbers sit
 beside the README's "Results" rows; ``--episodes`` and ``--updates-per-episode`` given with it
 replace just that number (the README's 10x-episodes and 4x-updates runs). Unlike those runs it gets the task's sparse reward from the
 true object positions, no exploration or representation stage, and HER's ``future`` goals only
@@ -60,11 +60,11 @@ import torch
 from tqdm import tqdm
 
 import sims
-from replan.config import BUDGETS, RunConfig
-from replan.her import HERConfig, HERReplayBuffer
-from replan.run_folder import atomic_path, write_text
-from replan.td3 import TD3, TD3Config
-from replan.train import evaluation_seeds
+from harness.config import BUDGETS, RunConfig
+from harness.train import evaluation_seeds
+from rlcore.atomic import atomic_path, write_text
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.td3 import TD3, TD3Config
 
 EVAL_SEED_BASE = 1_000_000  # evaluation episode seeds; training resets draw from the env's own rng
 HIDDEN = (256, 256)
@@ -82,7 +82,7 @@ def make_env(args):
 def evaluate(policy, eval_env, eval_seeds) -> tuple[float, float]:
     """Success rate and mean final object-goal distance (m) of ``policy(obs_dict) -> action`` over the
     fixed evaluation episodes: ``("episode_seed", seeds)`` picks episodes by their own seeds,
-    ``("reset_seed", seeds)`` resets with ``seed=`` as ``replan.train.evaluate`` does."""
+    ``("reset_seed", seeds)`` resets with ``seed=`` as ``harness.train.evaluate`` does."""
     kind, seeds = eval_seeds
     successes, distances = [], []
     for seed in seeds:
@@ -146,7 +146,7 @@ def train_ours(seed: int, args, eval_seeds, progress: tqdm) -> dict:
                 action = rng.uniform(-1.0, 1.0, size=action_dim).astype(np.float32)
             else:
                 action = agent.select_action(obs["observation"], obs["desired_goal"], rng)
-                if args.random_action_p > 0 and rng.random() < args.random_action_p:  # as replan.train does
+                if args.random_action_p > 0 and rng.random() < args.random_action_p:  # as harness.train does
                     action = rng.uniform(-1.0, 1.0, size=action_dim).astype(np.float32)
             ep_goal[t], ep_action[t] = obs["desired_goal"], action
             obs, _, terminated, truncated, _ = env.step(action)
@@ -291,7 +291,7 @@ def plot(runs: dict, path: Path, eval_episodes: int, task: str, sim: str) -> Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = {"ours": "ours (replan.td3 + replan.her)", "sb3": "Stable-Baselines3 TD3 + HerReplayBuffer"}
+    labels = {"ours": "ours (rlcore.td3 + rlcore.her)", "sb3": "Stable-Baselines3 TD3 + HerReplayBuffer"}
     fig, (ax_success, ax_distance) = plt.subplots(1, 2, figsize=(10.0, 4.0))
     for method, per_seed in runs.items():
         if not per_seed:
@@ -332,7 +332,7 @@ def main(argv=None) -> int:
     parser.add_argument("--updates-per-episode", type=int, default=None,
                         help="gradient steps after each episode (default: one per env step)")
     parser.add_argument("--quick-budget", action="store_true",
-                        help="the quick budget's RL part and goals (replan.config.BUDGETS['quick']: "
+                        help="the quick budget's RL part and goals (harness.config.BUDGETS['quick']: "
                              "300 episodes, 6 random, 100 updates each, 10 goals every 50; --episodes and "
                              "--updates-per-episode replace those numbers only)")
     parser.add_argument("--random-action-p", type=float, default=0.0,

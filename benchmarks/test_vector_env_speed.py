@@ -5,7 +5,7 @@ once, for each backend, in one run, next to one raw environment as the reference
         --benchmark-columns=mean,ops
 
 - ``raw``: ``sims.make(...).step`` in this process, no vector wrapper;
-- ``N=1, 2, 4``: ``replan.train.make_envs``, the environments a training run collects from
+- ``N=1, 2, 4``: ``harness.train.make_envs``, the environments a training run collects from
   (``SyncVectorEnv`` in-process for N = 1, ``AsyncVectorEnv`` worker processes for N > 1), built
   from the run config ``build_config("replan", "push", sim, 0, "smoke", num_envs=N)``.
 
@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 import sims
-from replan.config import build_config
-from replan.train import make_envs, task_scene
+from harness.config import build_config
+from harness.train import make_envs, task_scene
 
 SIMS = ["pybullet", "sapien"]
 NUM_ENVS = [1, 2, 4]

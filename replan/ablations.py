@@ -10,12 +10,12 @@ reward of Eq. 12) is REPlan's, with the run's config sections.
   config and ``build_config`` refuses an override that sets it true (the class ignores the flag
   in any case). DRM, REM (trained as in REPlan: the planner still needs it) and the planner stay.
 - ``replan-no-drm`` (``REPlanNoDRM``), "REPlan w/o DRM uses VAE as the encoder": the beta-VAE of
-  ``baselines/vae.py`` (the run's ``config.vae``, trained on the same exploration images and
+  ``rlcore/vae.py`` (the run's ``config.vae``, trained on the same exploration images and
   then frozen) replaces DRM; the state latent is the VAE posterior mean mu(s), which REM,
   the planner, the curiosity module and TD3 + HER use exactly as REPlan uses DRM's latent.
 - ``replan-no-rem-cm`` (``REPlanNoREMCM``), "REPlan w/o REM&CM replaces the subgoal metric with
   TDMs, which is similar to LEAP": no REM and no curiosity; the CEM planner scores subgoal chains
-  with a temporal difference model (``baselines/tdm.py``, the run's ``config.tdm``) trained on
+  with a temporal difference model (``rlcore/tdm.py``, the run's ``config.tdm``) trained on
   the replay buffer; DRM, the planner and TD3 + HER stay.
 
 Choices where the paper is silent:
@@ -40,21 +40,27 @@ Choices where the paper is silent:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from baselines.rig import DIAGNOSE_SEED, fit_vae, vae_diagnostics, vae_health
-from baselines.tdm import TDM, max_tau_for
-from baselines.vae import VAE
 from replan.agent import REPlan
-from replan.config import ConfigError, RunConfig
-from replan.diagnose import POLICY_EPISODES, rem_scores
-from replan.method import EnvSpec, freeze
+from replan.diagnostics import rem_scores
+from rlcore.errors import ConfigError
+from rlcore.method import EnvSpec, freeze
+from rlcore.probes import DIAGNOSE_SEED, POLICY_EPISODES
+from rlcore.registry import register_method
+from rlcore.tdm import TDM, max_tau_for
+from rlcore.vae import VAE, fit_vae, vae_health
+from rlcore.vae_diagnostics import vae_diagnostics
+
+if TYPE_CHECKING:  # the harness builds the config; a method only reads it
+    from harness.config import RunConfig
 
 
+@register_method("replan-no-cm", trains_drm=True, drm_state_latent=True, curiosity=False)
 class REPlanNoCM(REPlan):
     """REPlan w/o CM: the bonus is always 0 and no episodic memory is built."""
-
-    name = "replan-no-cm"
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         super().__init__(config, spec, seed)
@@ -67,10 +73,9 @@ class REPlanNoCM(REPlan):
         return np.zeros(len(z_next), dtype=np.float32)
 
 
+@register_method("replan-no-drm")
 class REPlanNoDRM(REPlan):
     """REPlan w/o DRM: the beta-VAE's posterior mean is the state latent."""
-
-    name = "replan-no-drm"
 
     # -- representation --------------------------------------------------------------------------
     def _init_representation(self) -> None:
@@ -115,10 +120,9 @@ class REPlanNoDRM(REPlan):
         self.vae_optimizer.load_state_dict(state["vae_optimizer"])
 
 
+@register_method("replan-no-rem-cm", trains_drm=True, drm_state_latent=True, curiosity=False)
 class REPlanNoREMCM(REPlanNoCM):
     """REPlan w/o REM&CM: no REM (never constructed), no curiosity; the planner's metric is a TDM."""
-
-    name = "replan-no-rem-cm"
     subgoal_metric = "tdm"  # REPlan's diagnostics draw Fig. 6 with the TDM (tdm_heatmap.png)
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):

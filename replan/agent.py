@@ -36,17 +36,23 @@ The ablations of Table I (``replan/ablations.py``) swap one piece each through s
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from replan.config import RunConfig
 from replan.curiosity import EpisodicCuriosity
-from replan.drm import DRM, decomposition_health, images_to_tensor, train_drm
-from replan.method import EnvSpec, Method, PursuesSubgoals, freeze
+from replan.diagnostics import drm_decomposition, replan_diagnostics
+from replan.drm import DRM, decomposition_health, train_drm
 from replan.planner import CEMPlanner, nearest
 from replan.rem import REM
-from replan.td3 import TD3
+from rlcore.conv import images_to_tensor
+from rlcore.method import EnvSpec, Method, PursuesSubgoals, freeze
+from rlcore.registry import register_method
+from rlcore.td3 import TD3
+
+if TYPE_CHECKING:  # the harness builds the config; a method only reads it
+    from harness.config import RunConfig
 
 POOL_CAPACITY = 20_000
 REM_EPISODES = 50
@@ -58,8 +64,8 @@ APPEARANCE_SAMPLE = 800  # exploration images whose cells are clustered by appea
 ROBOT_MASK_FLOOR = 0.005
 
 
+@register_method("replan", trains_drm=True, drm_state_latent=True)
 class REPlan(PursuesSubgoals, Method):
-    name = "replan"
     subgoal_metric = "rem"  # what scores subgoals (the no-REM ablation: "tdm")
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
@@ -227,9 +233,6 @@ class REPlan(PursuesSubgoals, Method):
         return metrics
 
     def diagnose(self, envs, config, images, figures):
-        from replan.diagnose import replan_diagnostics
-        from replan.figures import drm_decomposition
-
         pick = np.linspace(0, len(images) - 1, 4).astype(int)
         drm_decomposition(self.drm, images[pick], figures / "drm_decomposition.png")
         return replan_diagnostics(self, envs, config, images, figures, reachability=self._subgoal_reachability,

@@ -20,7 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcore.registry import config_section
 
+
+@config_section("curiosity")
 @dataclass(frozen=True)
 class CuriosityConfig:
     beta: float = 0.2

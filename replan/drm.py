@@ -52,7 +52,7 @@ Choices where the paper is silent (each a field of DRMConfig):
     DRM that has not again from a fresh draw, at most ``restarts`` times; the run gives the new
     DRM the whole budget of steps;
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
-    ``replan/diagnose.py`` scores the masks against ground truth;
+    ``studies/diagnose.py`` scores the masks against ground truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
 - ``robot_branch = False`` (DR-GRL, ``baselines/drgrl.py``) builds no robot branch at all: Eq. 1
   keeps two components, m^obj = alpha^fg and m^bg = 1 - m^obj, the robot's KL and L_inter are 0,
@@ -105,7 +105,11 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Normal, RelaxedBernoulli, kl_divergence
 
+from rlcore.conv import Decoder, VectorEncoder, conv_encoder, images_to_tensor
+from rlcore.registry import config_section
 
+
+@config_section("drm")
 @dataclass(frozen=True)
 class DRMConfig:
     image_size: int = 64
@@ -162,58 +166,6 @@ def _linear(start: float, end: float, step: int, steps: int) -> float:
     return end + (start - end) * max(0.0, 1.0 - step / max(1, steps))
 
 
-def _conv_encoder(out_channels: int, downsamples: int) -> nn.Sequential:
-    layers, c = [], 3
-    widths = [32, 32, 64, 64, 128, 128][:downsamples]
-    for w in widths:
-        layers += [nn.Conv2d(c, w, 4, 2, 1), nn.GroupNorm(4, w), nn.CELU()]
-        c = w
-    layers += [nn.Conv2d(c, out_channels, 1)]
-    return nn.Sequential(*layers)
-
-
-class _VectorEncoder(nn.Module):
-    """Image -> (mu, std) of a vector latent."""
-
-    def __init__(self, image_size: int, z_dim: int):
-        super().__init__()
-        n = int(math.log2(image_size)) - 2  # down to 4x4
-        self.conv = _conv_encoder(64, n)
-        self.fc = nn.Linear(64 * 16, 2 * z_dim)
-
-    def forward(self, x):
-        h = self.conv(x).flatten(1)
-        mu, s = self.fc(h).chunk(2, dim=-1)
-        return mu, F.softplus(s) + 1e-4
-
-
-class _Decoder(nn.Module):
-    """Vector -> C x H x W: from 4x4, upsample + 3x3 conv per octave, channels halving as the
-    resolution doubles (the full-resolution layers dominate the cost on a CPU)."""
-
-    def __init__(self, z_dim: int, out_channels: int, image_size: int, base_width: int = 64,
-                 decode_size: int | None = None):
-        super().__init__()
-        self.image_size = image_size
-        self.decode_size = decode_size or image_size
-        n = int(math.log2(self.decode_size)) - 2
-        widths = [max(16, base_width >> k) for k in range(n + 1)]
-        self.fc = nn.Linear(z_dim, widths[0] * 16)
-        self.first = widths[0]
-        layers = []
-        for k in range(n):
-            layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(widths[k], widths[k + 1], 3, 1, 1),
-                       nn.GroupNorm(4, widths[k + 1]), nn.CELU()]
-        layers += [nn.Conv2d(widths[-1], out_channels, 3, 1, 1)]
-        self.net = nn.Sequential(*layers)
-
-    def forward(self, z):
-        out = self.net(self.fc(z).view(-1, self.first, 4, 4))
-        if self.decode_size != self.image_size:
-            out = F.interpolate(out, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
-        return out
-
-
 @dataclass
 class DRMOutput:
     recon: torch.Tensor  # B,3,H,W expected image (mixture mean)
@@ -241,27 +193,27 @@ class DRM(nn.Module):
         G, n_cells = c.grid, c.grid * c.grid
         self.n_cells = n_cells
         # background and robot branches
-        self.bg_encoder = _VectorEncoder(c.image_size, c.z_bg)
+        self.bg_encoder = VectorEncoder(c.image_size, c.z_bg)
         # the background is smooth and the robot's colour nearly flat: decode them at a quarter /
         # half resolution and upsample (the full-resolution layers cost ~50 ms per 16 images on a CPU)
-        self.bg_decoder = _Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
+        self.bg_decoder = Decoder(c.z_bg, 3, c.image_size, decode_size=c.bg_decode_px)
         self.bg_static = nn.Parameter(torch.zeros(1, 3, c.image_size, c.image_size),
                                       requires_grad=c.bg_static_learned) if c.bg_static else None
         if c.robot_branch:  # kept here, between the other branches: the default draws the same initial weights
-            self.ro_encoder = _VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
-            self.ro_mask_decoder = _Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
-            self.ro_rgb_decoder = _Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size,
+            self.ro_encoder = VectorEncoder(c.image_size, c.z_ro_mask + c.z_ro_rgb)
+            self.ro_mask_decoder = Decoder(c.z_ro_mask, 1, c.image_size, decode_size=c.image_size // 2)
+            self.ro_rgb_decoder = Decoder(c.z_ro_mask + c.z_ro_rgb, 3, c.image_size,
                                            decode_size=c.robot_rgb_decode_px)
         # object branch: image -> G x G feature map -> per-cell heads
         downsamples = int(math.log2(c.cell_px))
-        self.obj_encoder = _conv_encoder(128, downsamples)
+        self.obj_encoder = conv_encoder(128, downsamples)
         self.head_pres = nn.Conv2d(128, 1, 1)
         self.head_where = nn.Conv2d(128, 8, 1)  # mean/std of scale(2), shift(2)
         with torch.no_grad():  # start at the scale prior, or its KL (~6,000 nats) swamps the first steps
             self.head_where.bias[:2].fill_(c.scale_prior_mean)
         self.head_depth = nn.Conv2d(128, 2, 1)
-        self.glimpse_encoder = _VectorEncoder(c.glimpse_px, c.z_what)
-        self.glimpse_decoder = _Decoder(c.z_what, 4, c.glimpse_px, base_width=32)  # rgb + alpha logit
+        self.glimpse_encoder = VectorEncoder(c.glimpse_px, c.z_what)
+        self.glimpse_decoder = Decoder(c.z_what, 4, c.glimpse_px, base_width=32)  # rgb + alpha logit
         ys, xs = torch.meshgrid(torch.arange(G), torch.arange(G), indexing="ij")
         centres = torch.stack([(xs + 0.5) / G * 2 - 1, (ys + 0.5) / G * 2 - 1], dim=-1).reshape(-1, 2)
         self.register_buffer("cell_centres", centres.float())  # N,2 in [-1,1] (x, y)
@@ -454,7 +406,7 @@ class DRM(nn.Module):
         return {f"drm/{k}": float(v.detach()) for k, v in out.losses.items()}
 
     @torch.no_grad()
-    def _cells(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def cell_latents(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The object branch's encoders alone (no decoding): each cell's z^pres logit (B,N), z^where
         (B,N,4, means) and z^what (B,N,Z, means)."""
         B = images.shape[0]
@@ -473,7 +425,7 @@ class DRM(nn.Module):
     def object_mask(self, images: torch.Tensor, out: DRMOutput) -> torch.Tensor:
         """The objects' mask (B,1,H,W) from the cells that look like objects (``out`` = encode(images)),
         behind the robot: the cells over robot parts the robot mask missed are left out."""
-        cells = out.mask_cells * self._object_like(self._cells(images)[2])[:, :, None, None, None]
+        cells = out.mask_cells * self._object_like(self.cell_latents(images)[2])[:, :, None, None, None]
         behind = 1 - torch.prod(1 - cells.clamp(0, 1 - 1e-5), dim=1)
         return behind if out.mask_robot is None else (1 - out.mask_robot) * behind
 
@@ -541,7 +493,7 @@ class DRM(nn.Module):
 
     def _object_cells(self, images: torch.Tensor, n_objects: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The indices (B, n_objects, raster order) of the cells taken as the objects, and every cell's z^where."""
-        pres_logit, where, what = self._cells(images)
+        pres_logit, where, what = self.cell_latents(images)
         score = pres_logit + 20.0 * self._object_like(what)  # |logit| <= 8.8: object-like cells first
         return torch.topk(score, n_objects, dim=1).indices.sort(dim=1).values, where
 
@@ -606,11 +558,6 @@ def restart_drm(drm: DRM, optimizers) -> None:
 def start_background(drm: DRM, images: np.ndarray, rng: np.random.Generator, sample: int = 512) -> None:
     """The static background at the per-pixel median of up to ``sample`` random uint8 ``images``."""
     drm.init_background(images_to_tensor(images[rng.choice(len(images), size=min(len(images), sample), replace=False)]))
-
-
-def images_to_tensor(images: np.ndarray) -> torch.Tensor:
-    """uint8 (B,H,W,3) -> float (B,3,H,W) in [0,1]."""
-    return torch.as_tensor(images, dtype=torch.float32).permute(0, 3, 1, 2) / 255.0
 
 
 def decomposition_health(out: DRMOutput) -> dict[str, float]:

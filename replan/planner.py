@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcore.registry import config_section
+
 
 def nearest(latents: np.ndarray, pool: np.ndarray) -> np.ndarray:
     """Each row of ``latents`` replaced by its nearest row of ``pool`` (Euclidean): the projection
@@ -37,6 +39,7 @@ def nearest(latents: np.ndarray, pool: np.ndarray) -> np.ndarray:
     return pool[scores.argmin(axis=1)]
 
 
+@config_section("planner")
 @dataclass(frozen=True)
 class PlannerConfig:
     n_subgoals: int = 3

@@ -31,9 +31,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rlcore.registry import config_section
+
 PAPER_HORIZON, PAPER_POSITIVE_STEPS = 500, 80
 
 
+@config_section("rem")
 @dataclass(frozen=True)
 class REMConfig:
     hidden: int = 256

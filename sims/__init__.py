@@ -10,7 +10,8 @@ This package knows nothing of learning; learning code sees only the GoalEnv it r
 
 from __future__ import annotations
 
-from sims.goal_env import OBS_MODES, SIMULATORS, ReplanGoalEnv
+from sims.choices import SIMULATORS
+from sims.goal_env import OBS_MODES, ReplanGoalEnv
 from sims.scene import Scene, SceneError
 from sims.tasks import UnknownTaskError, load_task, task_names
 from sims.vector import make_vector
@@ -23,8 +24,6 @@ def make(task: str, sim: str = "pybullet", obs_mode: str = "rgb", **kwargs) -> R
     physics in ``sim``, rendering in ``render_sim``), ``robot_variant`` ('light' or 'full'),
     ``sim_backend`` (SAPIEN only: 'physx_cpu' or 'physx_cuda').
     """
-    if sim not in SIMULATORS:
-        raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
     scene = task if isinstance(task, Scene) else load_task(task)
     return ReplanGoalEnv(scene, sim=sim, obs_mode=obs_mode, **kwargs)
 

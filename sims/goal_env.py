@@ -30,8 +30,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -39,12 +37,12 @@ from gymnasium.utils import seeding
 
 from sims.backend import Backend, SimState
 from sims.camera import CameraModel
+from sims.choices import check_simulator
 from sims.kinematics import GRIPPER_DOWN, SerialChain, pose_matrix
 from sims.robot_assets import ARM_JOINTS, BASE_LINK, EE_LINK, FINGER_OPEN_M, panda_urdf
 from sims.sampling import GOAL_START_PROBABILITY, Episode, sample_episode, start_goal_distance
 from sims.scene import Scene
 
-SIMULATORS = ("pybullet", "sapien")
 OBS_MODES = ("rgb", "state")
 IK_ITERATIONS_RESET = 200
 # One damped-least-squares step a control step: warm-started from the previous command, which is
@@ -70,15 +68,13 @@ def start_distances(scene: Scene, seeds) -> list[float]:
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
-    if sim == "pybullet":
+    if check_simulator(sim) == "pybullet":
         from sims.pybullet_backend import PyBulletBackend
 
         return PyBulletBackend(scene, image_size, robot_variant)
-    if sim == "sapien":
-        from sims.sapien_backend import SapienBackend
+    from sims.sapien_backend import SapienBackend
 
-        return SapienBackend(scene, image_size, robot_variant, **kwargs)
-    raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
+    return SapienBackend(scene, image_size, robot_variant, **kwargs)
 
 
 class ReplanGoalEnv(gym.Env):
@@ -98,10 +94,9 @@ class ReplanGoalEnv(gym.Env):
     ):
         if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {', '.join(OBS_MODES)}")
-        if sim not in SIMULATORS:
-            raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
-        if render_sim is not None and render_sim not in SIMULATORS:
-            raise ValueError(f"unknown render simulator {render_sim!r}; choose one of {', '.join(SIMULATORS)}")
+        check_simulator(sim)
+        if render_sim is not None:
+            check_simulator(render_sim, "render simulator")
         if isinstance(image_size, int):
             image_size = (image_size, image_size)
         self.scene, self.sim, self.obs_mode, self.render_mode = scene, sim, obs_mode, render_mode
@@ -432,7 +427,3 @@ class ReplanGoalEnv(gym.Env):
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
 
-
-def yaw_of(quaternion_wxyz) -> float:
-    w, x, y, z = quaternion_wxyz
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -36,11 +36,11 @@ from mani_skill.utils.structs import Pose
 from mani_skill.utils.structs.types import SimConfig
 
 from sims.backend import JOINT_NAMES, Backend, SimState
+from sims.choices import SAPIEN_SIM_BACKENDS, check_sim_backend
 from sims.robot_assets import EE_LINK, panda_urdf
 from sims.scene import Scene
 
 CAMERA_UID = "task_camera"
-SIM_BACKENDS = ("physx_cpu", "physx_cuda")
 ARM_STIFFNESS = 1e5
 ARM_DAMPING = 1e3
 ARM_FORCE_LIMIT_N = 100.0  # as the PyBullet backend's motors
@@ -242,8 +242,7 @@ class SapienScenes:
         sim_backend: str = "physx_cpu",
         num_envs: int = 1,
     ):
-        if sim_backend not in SIM_BACKENDS:
-            raise ValueError(f"unknown SAPIEN sim_backend {sim_backend!r}; choose one of {', '.join(SIM_BACKENDS)}")
+        check_sim_backend(sim_backend, SAPIEN_SIM_BACKENDS)
         if sim_backend == "physx_cuda" and not torch.cuda.is_available():
             raise ValueError("sim_backend='physx_cuda' needs a CUDA GPU and none is visible to torch; "
                              "use sim_backend='physx_cpu' (one environment per process)")

@@ -26,11 +26,10 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
-from sims.goal_env import SIMULATORS, ReplanGoalEnv
+from sims.choices import check_sim_backend, check_simulator
+from sims.goal_env import ReplanGoalEnv
 from sims.scene import Scene
 from sims.tasks import load_task
-
-SIM_BACKEND_CHOICES = ("auto", "physx_cpu", "physx_cuda")
 
 
 def resolve_sim_backend(sim_backend: str | None) -> str:
@@ -39,9 +38,7 @@ def resolve_sim_backend(sim_backend: str | None) -> str:
         import torch
 
         return "physx_cuda" if torch.cuda.is_available() else "physx_cpu"
-    if sim_backend not in SIM_BACKEND_CHOICES:
-        raise ValueError(f"unknown sim_backend {sim_backend!r}; choose one of {', '.join(SIM_BACKEND_CHOICES)}")
-    return sim_backend
+    return check_sim_backend(sim_backend)
 
 
 def make_vector(task: str | Scene, sim: str = "pybullet", num_envs: int = 1, obs_mode: str = "rgb", *,
@@ -51,8 +48,7 @@ def make_vector(task: str | Scene, sim: str = "pybullet", num_envs: int = 1, obs
     Keyword arguments are those of :func:`sims.make` (``image_size``, ``robot_variant``, ...);
     ``sim_backend`` applies to SAPIEN only.
     """
-    if sim not in SIMULATORS:
-        raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(SIMULATORS)}")
+    check_simulator(sim)
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     scene = task if isinstance(task, Scene) else load_task(task)

@@ -10,7 +10,8 @@ from scipy.spatial import ConvexHull
 
 import sims
 from sims.camera import CameraModel
-from sims.goal_env import SIMULATORS, ReplanGoalEnv
+from sims.choices import SIMULATORS
+from sims.goal_env import ReplanGoalEnv
 
 TASKS = sims.task_names()
 

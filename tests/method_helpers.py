@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 import yaml
 
-from replan.cli import main
-from replan.config import BUDGETS
-from replan.method import EnvSpec
-from replan.train import evaluation_seeds
+from cli.main import main
+from harness.config import BUDGETS
+from harness.train import evaluation_seeds
+from rlcore.method import EnvSpec
 from sims.goal_env import start_distances
 from sims.tasks import load_task
 

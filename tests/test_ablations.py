@@ -1,4 +1,4 @@
-"""REPlan's ablations of Table I (replan/ablations.py) and the TDM (baselines/tdm.py).
+"""REPlan's ablations of Table I (replan/ablations.py) and the TDM (rlcore/tdm.py).
 
 End to end under the ``smoke`` budget in both simulators, then one test per mechanism, each of
 which fails if the ablation kept what it names: w/o CM has no bonus and no memory (REPlan, in
@@ -17,13 +17,14 @@ import torch
 import yaml
 
 import replan.agent as agent_module
-from baselines.tdm import TDM, TDMConfig, max_tau_for
+from cli.main import main
+from harness.config import BUDGETS, ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
+from harness.train import make_method
 from replan.ablations import REPlanNoCM, REPlanNoDRM, REPlanNoREMCM
 from replan.agent import REPlan
-from replan.cli import main
-from replan.config import BUDGETS, ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
-from replan.her import HERConfig, HERReplayBuffer
-from replan.train import make_method, run_episodes
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.rollouts import run_episodes
+from rlcore.tdm import TDM, TDMConfig, max_tau_for
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)
@@ -58,10 +59,9 @@ class _Forbidden:
 def test_ablation_smoke_run_trains_and_evaluates(tmp_path, method, sim, capsys, monkeypatch):
     if method == "replan-no-drm":
         monkeypatch.setattr(agent_module, "DRM", _Forbidden)  # DRM is never built, nor its diagnostics run
-        import replan.diagnose
-        import replan.figures
-        monkeypatch.setattr(replan.diagnose, "drm_scores", _Forbidden)
-        monkeypatch.setattr(replan.figures, "drm_decomposition", _Forbidden)
+        import replan.diagnostics
+        monkeypatch.setattr(replan.diagnostics, "drm_scores", _Forbidden)
+        monkeypatch.setattr(agent_module, "drm_decomposition", _Forbidden)
     if method == "replan-no-rem-cm":
         monkeypatch.setattr(agent_module, "REM", _Forbidden)
     if method != "replan-no-drm":

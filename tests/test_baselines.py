@@ -1,4 +1,4 @@
-"""The baselines of issue 4 as ``Method``s: RIG (baselines/rig.py) and its beta-VAE (baselines/vae.py).
+"""The baselines of issue 4 as ``Method``s: RIG (baselines/rig.py) and its beta-VAE (rlcore/vae.py).
 
 End to end under the ``smoke`` budget in both simulators, and one test per mechanism, each of
 which fails if the mechanism is absent: the VAE learns, the reward is the negative L2 latent
@@ -16,13 +16,14 @@ import torch
 import yaml
 
 from baselines.rig import RIG
-from baselines.vae import VAE, VAEConfig
-from replan.cli import main
-from replan.config import ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
-from replan.drm import images_to_tensor
-from replan.her import HERConfig, HERReplayBuffer
-from replan.method import EnvSpec
-from replan.train import make_method, run_episodes
+from cli.main import main
+from harness.config import ConfigError, RunConfig, build_config, config_from_dict, config_to_yaml
+from harness.train import make_method
+from rlcore.conv import images_to_tensor
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.method import EnvSpec
+from rlcore.rollouts import run_episodes
+from rlcore.vae import VAE, VAEConfig
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)

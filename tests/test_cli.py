@@ -15,7 +15,7 @@ import imageio.v2 as imageio
 import pytest
 import yaml
 
-from replan.cli import main
+from cli.main import main
 from sims.tasks import BUNDLED_TASKS_DIR, task_names
 
 SCRIPT = shutil.which("replan-bench") or str(Path(sys.executable).parent / "replan-bench")

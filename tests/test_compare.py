@@ -6,13 +6,13 @@ import json
 
 import pytest
 
-import replan.train as train_module
-from replan.cli import main
-from replan.compare import CLOSER_M, curves, markdown, run_folder, summary
-from replan.train import evaluation_seeds
+import harness.train as train_module
+from cli.main import main
+from harness.train import evaluation_seeds
 from sims.goal_env import start_distances
 from sims.scene import file_sha256
 from sims.tasks import load_task, resolve_task
+from studies.compare import CLOSER_M, curves, markdown, run_folder, summary
 
 
 def _fake_run(out, method, seed, success, distance, curve, final_distances=None, task="push", **recorded):

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 import sims
-from sims.goal_env import SIMULATORS
+from sims.choices import SIMULATORS
 from sims.pybullet_backend import PyBulletBackend
 from sims.sapien_backend import SapienBackend
 from sims.scene import parse_scene

@@ -18,12 +18,13 @@ import torch
 import yaml
 
 from baselines.drgrl import DRGRL, DRGRLConfig, recombined_goals, slot_latent
-from replan.cli import main
-from replan.config import ConfigError, build_config, config_from_dict, config_to_yaml
+from cli.main import main
+from harness.config import ConfigError, build_config, config_from_dict, config_to_yaml
+from harness.machine import machine_kind
+from harness.train import make_method
 from replan.drm import DRM, DRMConfig, images_to_tensor
-from replan.her import HERConfig, HERReplayBuffer
-from replan.machine import machine_kind
-from replan.train import make_method, run_episodes
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.rollouts import run_episodes
 from tests.golden.regenerate import UNRECORDED_MACHINE
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
@@ -343,12 +344,12 @@ def test_no_planner_and_the_policy_pursues_the_goal_latent_all_episode(monkeypat
 def test_consistency_survives_a_latent_that_never_moves(monkeypatch, tmp_path):
     """No cell on (DRM's known failure): every sweep image has the same latent; the scores say so
     (NaN) instead of t-SNE crashing on identical points."""
-    import replan.consistency
+    import rlcore.consistency
 
     method = _drgrl()
     sweep = (squares(6, seed=0), np.random.default_rng(0).uniform(size=(6, 2)))
-    monkeypatch.setattr(replan.consistency, "object_sweep", lambda env, seed, n: sweep)
-    monkeypatch.setattr(replan.consistency, "robot_sweep", lambda env, seed, n: sweep)
+    monkeypatch.setattr(rlcore.consistency, "object_sweep", lambda env, seed, n: sweep)
+    monkeypatch.setattr(rlcore.consistency, "robot_sweep", lambda env, seed, n: sweep)
     monkeypatch.setattr(method, "encode", lambda images: np.zeros((len(images), method.latent_dim), np.float32))
     scores = method._consistency(None, 0, 3, tmp_path)
     assert np.isnan(scores["object_distance_spearman"]) and np.isnan(scores["robot_distance_spearman"])

@@ -1,4 +1,4 @@
-"""``drm_init_from``: a run's DRM starts from another run's trained DRM (replan/drm_warm_start.py)."""
+"""``drm_init_from``: a run's DRM starts from another run's trained DRM (harness/drm_warm_start.py)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import pytest
 import torch
 import yaml
 
-import replan.train as train_module
-from replan.cli import main
-from replan.config import ConfigError, build_config, config_to_yaml
+import harness.train as train_module
+from cli.main import main
+from harness.config import ConfigError, build_config, config_to_yaml
+from harness.drm_warm_start import WarmStartError, load_drm_source, warm_start
+from harness.train import train
 from replan.drm import DRM, images_to_tensor
-from replan.drm_warm_start import WarmStartError, load_drm_source, warm_start
-from replan.train import train
 
 torch.set_num_threads(1)
 

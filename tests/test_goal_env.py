@@ -12,7 +12,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sims
-from sims.goal_env import SIMULATORS, ReplanGoalEnv, start_distances
+from sims.choices import SIMULATORS
+from sims.goal_env import ReplanGoalEnv, start_distances
 from tests.helpers import TASKS, rss_bytes, seeded_actions, task_sim_params
 
 IMAGE_TOL = 1  # uint8 levels

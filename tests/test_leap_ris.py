@@ -18,10 +18,11 @@ import yaml
 
 from baselines.leap import LEAP, LEAPConfig, LEAPPlanner, log_prior
 from baselines.ris import RIS, RISAgent, RISConfig
-from baselines.tdm import TDM
-from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
-from replan.her import HERConfig, HERReplayBuffer
-from replan.train import make_method, run_episodes
+from harness.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from harness.train import make_method
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.rollouts import run_episodes
+from rlcore.tdm import TDM
 from tests.method_helpers import SPEC, FakeEnvs, smoke_run, squares
 
 torch.set_num_threads(1)

@@ -12,8 +12,8 @@ import json
 import pytest
 
 import tests.golden.regenerate as golden_module
-from replan.machine import machine_kind
-from sims.goal_env import SIMULATORS
+from harness.machine import machine_kind
+from sims.choices import SIMULATORS
 from tests.golden.regenerate import (
     COMMAND,
     GoldenMissing,

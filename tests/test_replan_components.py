@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from replan.curiosity import CuriosityConfig, EpisodicCuriosity
-from replan.her import HERConfig, HERReplayBuffer
 from replan.planner import CEMPlanner, PlannerConfig
 from replan.rem import REM, REMConfig, positive_steps_for, sample_pairs
-from replan.td3 import TD3, TD3Config
+from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.td3 import TD3, TD3Config
 
 
 # --- CEM planner -----------------------------------------------------------------------------
@@ -281,7 +281,7 @@ def test_a_drm_state_from_before_restarts_existed_loads_with_none_made():
 def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
     from pathlib import Path
 
-    from replan.config import build_config, load_overrides
+    from harness.config import build_config, load_overrides
 
     path = Path(__file__).parents[1] / "benchmarks" / "configs" / "drm_sigma010_where_warmup.yaml"
     drm = build_config("replan", "push", "sapien", 0, "quick", overrides=load_overrides(path)).drm
@@ -304,7 +304,7 @@ def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
 def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
     """64x64 on a CPU, the paper's 128x128 for the `paper` budget: cells, glimpses and the robot
     decoder scale with the image, so the grid stays 4 x 4 and the state latent keeps its size."""
-    from replan.config import build_config
+    from harness.config import build_config
     from replan.drm import DRM
 
     config = build_config("replan", "push", "pybullet", 0, budget).drm
@@ -342,7 +342,7 @@ def test_projection_onto_seen_latents_picks_the_nearest():
 
 
 def test_latest_observations_follow_the_ring_order():
-    from replan.her import HERConfig, HERReplayBuffer
+    from rlcore.her import HERConfig, HERReplayBuffer
 
     buffer = HERReplayBuffer(horizon=2, obs_dim=1, goal_dim=1, action_dim=1, config=HERConfig(capacity_episodes=3))
     for episode in range(5):  # episodes 2, 3, 4 remain; slot order is 3, 4, 2
@@ -358,7 +358,7 @@ def test_state_latent_takes_the_object_like_cell_over_a_more_present_one():
     torch.manual_seed(0)
     drm = DRM(DRMConfig(image_size=32, cell_px=16, glimpse_px=8, what_clusters=2)).eval()
     images = torch.rand(1, 3, 32, 32)
-    pres, where, what = drm._cells(images)
+    pres, where, what = drm.cell_latents(images)
     most_present = int(pres[0].argmax())
     other = (most_present + 1) % drm.n_cells
     assert drm.object_cells(images, 1)[0, 0] == most_present  # before fitting: z^pres alone
@@ -372,7 +372,7 @@ def test_state_latent_takes_the_object_like_cell_over_a_more_present_one():
 
 
 def test_position_probe_ignores_a_few_wrong_frames_but_counts_them():
-    from replan.diagnose import linear_probe_error
+    from rlcore.probes import linear_probe_error
 
     rng = np.random.default_rng(0)
     xy = rng.uniform(-0.2, 0.2, (400, 2))
@@ -386,7 +386,7 @@ def test_position_probe_ignores_a_few_wrong_frames_but_counts_them():
 
 
 def test_cell_hit_rate_checks_the_chosen_centre_against_the_object_mask():
-    from replan.diagnose import cell_hit_rate
+    from rlcore.probes import cell_hit_rate
 
     masks = np.zeros((2, 16, 16), dtype=bool)
     masks[:, 4:7, 10:13] = True  # object around pixel (x=11, y=5)
@@ -396,7 +396,7 @@ def test_cell_hit_rate_checks_the_chosen_centre_against_the_object_mask():
 
 
 def test_distance_rank_correlation_is_one_for_a_monotone_map_and_near_zero_for_noise():
-    from replan.consistency import distance_rank_correlation, grid
+    from rlcore.consistency import distance_rank_correlation, grid
 
     rng = np.random.default_rng(0)
     xy = rng.uniform(-0.2, 0.2, (40, 2))
@@ -409,9 +409,9 @@ def test_replan_warns_when_drm_found_no_object():
     """The known failure (no cell turns on: the background took the objects) is said, not silent."""
     import pytest
 
+    from harness.config import build_config
     from replan.agent import REPlan
-    from replan.config import build_config
-    from replan.method import EnvSpec
+    from rlcore.method import EnvSpec
 
     config = build_config("replan", "push", "pybullet", 0, "smoke")
     method = REPlan(config, EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=1), seed=0)
@@ -427,9 +427,9 @@ def test_replan_warns_when_drm_found_no_object():
 
 def test_replan_warns_when_drms_robot_branch_took_no_arm():
     """The other failure (the robot mask empty, the arm drawn by the cells) is said too."""
+    from harness.config import build_config
     from replan.agent import REPlan
-    from replan.config import build_config
-    from replan.method import EnvSpec
+    from rlcore.method import EnvSpec
 
     config = build_config("replan", "push", "pybullet", 0, "smoke")
     method = REPlan(config, EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=0), seed=0)
@@ -446,7 +446,7 @@ def test_replan_warns_when_drms_robot_branch_took_no_arm():
 
 
 def test_reward_composition_splits_the_l1_distance_into_robot_and_object_parts():
-    from replan.diagnose import reward_composition
+    from replan.diagnostics import reward_composition
 
     latents = np.zeros((2, 4))
     latents[1] = [1.0, -1.0, 0.5, 0.0]  # robot dims 0-1 differ by 2, object dims by 0.5
@@ -477,10 +477,10 @@ def test_replan_encodes_scaled_latents_and_decodes_them_back():
     the seen states; "none" is the paper's raw latent; decoding undoes the scale."""
     import warnings
 
+    from harness.config import ConfigError, build_config
     from replan.agent import REPlan
-    from replan.config import ConfigError, build_config
-    from replan.diagnose import reward_composition
-    from replan.method import EnvSpec
+    from replan.diagnostics import reward_composition
+    from rlcore.method import EnvSpec
 
     spec = EnvSpec(image_size=64, action_dim=2, horizon=40, n_objects=1)
     images = np.random.default_rng(0).integers(0, 255, (64, 64, 64, 3), dtype=np.uint8)

@@ -77,8 +77,8 @@ def test_the_goal_env_takes_object_starts_as_a_reset_option():
 def test_a_runs_exploration_episodes_start_where_its_config_says():
     from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
-    from replan.config import ConfigError, build_config
-    from replan.train import explore_images
+    from harness.config import ConfigError, build_config
+    from harness.train import explore_images
 
     with pytest.raises(ConfigError, match="exploration_object_starts must be one of"):
         build_config("replan", "pusher_1", "pybullet", 0, "smoke", overrides={"exploration_object_starts": "goal"})

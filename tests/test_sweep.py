@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from replan.cli import main
-from replan.run_folder import FolderBusy, RunFolder
+from cli.main import main
+from harness.run_folder import FolderBusy, RunFolder
 
 GRID = ["--methods", "rig", "replan", "--tasks", "push", "--sims", "pybullet", "--seeds", "0", "--budget", "smoke",
         "--no-progress"]
@@ -132,7 +132,7 @@ def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor, backgroun
     long.write_text(yaml.safe_dump({"budget": {"representation_steps": 1_000_000}}))  # runs until stopped
     out = tmp_path / "grid"
     run = out / "push-pybullet" / "rig-s0"
-    sweep = subprocess.Popen([sys.executable, "-m", "replan.cli", "sweep", *GRID[:1], "rig", *GRID[3:],
+    sweep = subprocess.Popen([sys.executable, "-m", "cli.main", "sweep", *GRID[:1], "rig", *GRID[3:],
                               "--out", str(out), "--config", str(long), "--executor", executor],
                              stderr=subprocess.PIPE, text=True, preexec_fn=_ignore_sigint if background else None)
     try:

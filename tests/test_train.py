@@ -10,12 +10,13 @@ import stat
 import pytest
 import yaml
 
-import replan.train as train_module
-from replan.cli import main
-from replan.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
-from replan.machine import machine_kind
-from replan.run_folder import RunFolder, write_json
-from replan.train import RunError, evaluation_seeds, train
+import harness.train as train_module
+from cli.main import main
+from harness.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
+from harness.machine import machine_kind
+from harness.run_folder import RunFolder
+from harness.train import RunError, evaluation_seeds, train
+from rlcore.atomic import write_json
 from sims.goal_env import start_distances
 
 RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "representation.json", "eval.json",
@@ -280,7 +281,7 @@ def test_diagnostic_sizes_are_not_part_of_the_experiment():
     """A run folder stays resumable when only the post-training diagnostics' sizes change."""
     import dataclasses
 
-    from replan.train import _experiment
+    from harness.train import _experiment
 
     config = build_config("replan", "push", "pybullet", 0, "quick")
     measured_more = dataclasses.replace(config, budget=dataclasses.replace(config.budget, diagnose_episodes=32))

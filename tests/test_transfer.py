@@ -11,10 +11,10 @@ import os
 import numpy as np
 import pytest
 
-import replan.train as train_module
-from replan import transfer
-from replan.cli import main
-from replan.diagnose import collect_labelled
+import harness.train as train_module
+from cli.main import main
+from rlcore.probes import collect_labelled
+from studies import transfer
 from tests.helpers import label_centroid, silhouette, top_face_point
 
 CENTROID_TOL_PX = 1.5
@@ -52,7 +52,7 @@ def test_labelled_pairs_are_the_diagnose_frames_rendered_by_both(make_env, sim, 
     hybrid = make_env("push", sim, "rgb", render_sim=other)
     own, rendered = transfer.collect_labelled_pairs(hybrid, episodes=1, seed=3, every=25)
     reference = collect_labelled(make_env("push", sim, "rgb"), episodes=1, seed=3, every=25)
-    for key in reference:  # the physics simulator's half is exactly what replan.diagnose measures
+    for key in reference:  # the physics simulator's half is exactly what studies.diagnose measures
         assert np.array_equal(own[key], reference[key]), key
     assert np.array_equal(rendered["object_xy"], own["object_xy"])
     assert not np.array_equal(rendered["images"], own["images"])

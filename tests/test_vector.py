@@ -13,8 +13,8 @@ import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import sims
-from replan.config import ConfigError, build_config
-from replan.run_folder import provenance
+from harness.config import ConfigError, build_config
+from harness.run_folder import provenance
 from sims.sapien_backend import SapienScenes
 from sims.tasks import load_task, resolve_task
 from sims.vector import SapienVectorEnv, resolve_sim_backend

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from replan.machine import machine_description, machine_kind
+from harness.machine import machine_description, machine_kind
 
 GOLDEN_DIR = Path(__file__).resolve().parent
 EPISODE_SEED = 2024
@@ -253,7 +253,7 @@ def regenerate(tasks, simulators, root: Path = GOLDEN_DIR) -> list[Path]:
 
 
 def main(argv=None) -> int:
-    from sims.goal_env import SIMULATORS
+    from sims.choices import SIMULATORS
     from sims.tasks import task_names
 
     parser = argparse.ArgumentParser(prog="python -m tests.golden.regenerate", description=__doc__.split("\n")[0])

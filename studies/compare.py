@@ -2,7 +2,7 @@
 a table (Markdown + CSV) and learning curves with confidence bands, like the paper's Fig. 2.
 
 Every (method, seed) run lives in ``OUT/<method>-s<seed>`` and uses the seed's fixed evaluation
-goal set (``replan.train.evaluation_seeds``), so methods differ only in what they learned. A run
+goal set (``harness.train.evaluation_seeds``), so methods differ only in what they learned. A run
 whose ``eval.json`` exists is finished and not rerun; a run folder without it is resumed from
 its last checkpoint. Beside each final distance the table puts the goals' start distance (what a
 policy that never moves the object ends with: recorded at the evaluation's resets, or for older
@@ -13,15 +13,16 @@ here; ``replan-bench sweep`` (issue 6) spreads a grid over processes or a Ray cl
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from pathlib import Path
 
 import numpy as np
 
-from replan.run_folder import EVAL, METRICS, PROVENANCE, write_text
+from harness.run_folder import EVAL, METRICS, PROVENANCE
+from rlcore.atomic import write_text
 from sims.scene import file_sha256
+from studies.figures import comparison_curves
+from studies.tables import csv_table, markdown_table
 
 TABLE_MD, TABLE_CSV, CURVES = "comparison.md", "comparison.csv", "learning_curves.png"
 CLOSER_M = 0.01  # a goal counts as "closer" when its final distance is this much below its start distance
@@ -34,8 +35,8 @@ def run_folder(out: str | Path, method: str, seed: int) -> Path:
 def run_all(out, methods, seeds, task: str, sim: str, budget: str, num_envs: int = 1, overrides=None,
             progress: bool = True, log=print) -> None:
     """Train every (method, seed) not yet finished; resume the interrupted ones."""
-    from replan.config import build_config
-    from replan.train import train
+    from harness.config import build_config
+    from harness.train import train
 
     for method in methods:
         for seed in seeds:
@@ -69,7 +70,7 @@ def goal_start_distances(result: dict, folder: Path) -> np.ndarray | None:
     if record.is_file():
         used = json.loads(record.read_text())["task_file_sha256"]
         if file_sha256(path) != used:
-            from replan.train import RunError
+            from harness.train import RunError
 
             raise RunError(f"{path} changed since the run in {folder} used it (its provenance.json has sha256 "
                            f"{used[:12]}...), so its goals' start distances cannot be found again: restore the file "
@@ -103,12 +104,12 @@ def summary(out, methods, seeds) -> list[dict]:
     return rows
 
 
-RESULT_HEADER = (f"success (mean +- std) | final distance (m) | start distance (m) | goals ended >= "
-                 f"{100 * CLOSER_M:.0f} cm closer | env steps | wall-clock per run (min)")
+RESULT_HEADER = ["success (mean +- std)", "final distance (m)", "start distance (m)",
+                 f"goals ended >= {100 * CLOSER_M:.0f} cm closer", "env steps", "wall-clock per run (min)"]
 
 
-def result_cells(row: dict) -> str:
-    """A summary row's ``RESULT_HEADER`` cells in Markdown; the spread (+- one standard deviation
+def result_cells(row: dict) -> list[str]:
+    """A summary row's ``RESULT_HEADER`` cells; the spread (+- one standard deviation
     over seeds) only where there are two seeds or more; "-" where end-effector goals have no start
     distance."""
     def spread(mean: float, std: float, fmt: str) -> str:
@@ -120,21 +121,16 @@ def result_cells(row: dict) -> str:
     else:
         start = spread(row["start_distance_mean"], row["start_distance_std"], ".3f")
         closer = f"{row['goals_closer']} / {row['goals']}"
-    return f"{success} % | {distance} | {start} | {closer} | {row['env_steps']:,} | {row['wall_min']:.0f}"
+    return [f"{success} %", distance, start, closer, f"{row['env_steps']:,}", f"{row['wall_min']:.0f}"]
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = [f"| method | seeds | {RESULT_HEADER} |", "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['method']} | {r['seeds']} | {result_cells(r)} |" for r in rows]
-    return "\n".join(lines)
+    return markdown_table(["method", "seeds", *RESULT_HEADER], [[r["method"], r["seeds"], *result_cells(r)] for r in rows])
 
 
 def csv_text(rows: list[dict]) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
+    """The summary rows as CSV, one column per key (the raw numbers, not the formatted cells)."""
+    return csv_table(list(rows[0]), [list(r.values()) for r in rows])
 
 
 def curves(out, methods, seeds) -> dict[str, dict[str, np.ndarray]]:
@@ -159,8 +155,6 @@ def curves(out, methods, seeds) -> dict[str, dict[str, np.ndarray]]:
 
 def write_comparison(out, methods, seeds, title: str) -> str:
     """comparison.md / .csv and learning_curves.png in ``out``; returns the Markdown table."""
-    from replan.figures import comparison_curves
-
     rows = summary(out, methods, seeds)
     table = markdown(rows)
     write_text(Path(out) / TABLE_MD, table + "\n")

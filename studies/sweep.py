@@ -5,7 +5,7 @@ cores or on a Ray cluster, then the same tables as ``replan-bench compare``.
       sweep.md, sweep.csv            one row per (task, sim, method), mean and std over seeds
       <task>-<sim>/                  exactly a ``compare`` folder:
         comparison.md/.csv, learning_curves.png
-        <method>-s<seed>/            a run folder (replan/run_folder.py) + train.log
+        <method>-s<seed>/            a run folder (harness/run_folder.py) + train.log
 
 Choices:
 
@@ -47,8 +47,10 @@ from pathlib import Path
 import yaml
 from tqdm.auto import tqdm
 
-from replan import compare
-from replan.run_folder import CONFIG, EVAL, write_text
+from harness.run_folder import CONFIG, EVAL
+from rlcore.atomic import write_text
+from studies import compare
+from studies.tables import markdown_table
 
 SWEEP_MD, SWEEP_CSV, RUN_LOG = "sweep.md", "sweep.csv", "train.log"
 ATTEMPTS = 2  # the first try and one retry
@@ -127,7 +129,7 @@ def execute(run: Run, options: Options, attempt: int = 1) -> Attempt:
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / RUN_LOG
     resume = (folder / CONFIG).is_file()
-    command = [sys.executable, "-m", "replan.cli", "train", "--method", run.method, "--task", run.task,
+    command = [sys.executable, "-m", "cli.main", "train", "--method", run.method, "--task", run.task,
                "--sim", run.sim, "--seed", str(run.seed), "--budget", options.budget,
                "--num-envs", str(options.num_envs), "--out", str(folder), "--no-progress"]
     if resume:
@@ -352,9 +354,8 @@ def summary(out, methods, tasks, sims, seeds) -> tuple[list[dict], list[str]]:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = [f"| task | sim | method | seeds | {compare.RESULT_HEADER} |", "|---|---|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['task']} | {r['sim']} | {r['method']} | {r['seeds']} | {compare.result_cells(r)} |" for r in rows]
-    return "\n".join(lines)
+    return markdown_table(["task", "sim", "method", "seeds", *compare.RESULT_HEADER],
+                          [[r["task"], r["sim"], r["method"], r["seeds"], *compare.result_cells(r)] for r in rows])
 
 
 def write_tables(out, methods, tasks, sims, seeds, budget: str) -> tuple[str, list[str]]:

@@ -25,7 +25,10 @@ import signal
 import sys
 from pathlib import Path
 
-from replan.run_folder import atomic_path, default_run_folder
+from harness.budgets import BUDGETS
+from harness.run_folder import default_run_folder
+from rlcore.atomic import atomic_path
+from sims.choices import SIM_BACKEND_CHOICES, SIMULATORS, check_simulator
 
 EXIT_USAGE = 2
 
@@ -202,11 +205,11 @@ def cmd_experts(args) -> int:
               f"simulator; generated {stamp} on {platform.machine()} ({os.cpu_count()} cores) by "
               f"`replan-bench experts --episodes {args.episodes}` "
               f"(pybullet {version('pybullet')}, sapien {version('sapien')}, mani-skill {version('mani-skill')}).")
-    lines = [header, "", "| task | simulator | episodes | success | mean final distance (m) |", "|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['task']} | {r['sim']} | {r['episodes']} | {r['success_pct']:.1f}% | "
-                     f"{r['mean_final_distance_m']:.4f} |")
-    table = "\n".join(lines)
+    from studies.tables import markdown_table
+
+    table = header + "\n\n" + markdown_table(
+        ["task", "simulator", "episodes", "success", "mean final distance (m)"],
+        [[r["task"], r["sim"], r["episodes"], f"{r['success_pct']:.1f}%", f"{r['mean_final_distance_m']:.4f}"] for r in rows])
     print(table)
     if args.out:
         out = Path(args.out)
@@ -239,11 +242,11 @@ def _replace_section(path: Path, name: str, body: str) -> None:
 
 
 def _check_sims(sim_list):
-    import sims
-
     for sim in sim_list:
-        if sim not in sims.SIMULATORS:
-            raise UserError(f"unknown simulator {sim!r}; choose one of {', '.join(sims.SIMULATORS)} (or 'both')")
+        try:
+            check_simulator(sim)
+        except ValueError as exc:
+            raise UserError(f"{exc} (or 'both')") from None
 
 
 def _positive_int(text: str) -> int:
@@ -257,8 +260,8 @@ def _positive_int(text: str) -> int:
 
 
 def cmd_train(args) -> int:
-    from replan.config import build_config, load_overrides
-    from replan.train import train
+    from harness.config import build_config, load_overrides
+    from harness.train import train
 
     _check_sims([args.sim])
     from sims.tasks import load_task
@@ -280,7 +283,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
-    from replan.diagnose import SCORE_NAMES, diagnose_run
+    from studies.diagnose import SCORE_NAMES, diagnose_run
 
     scores = diagnose_run(args.run, episodes=args.episodes, grid=args.grid)
     print(f"{Path(scores['task']).stem} ({scores['sim']}), {scores.get('heldout_images', 0)} held-out images, "
@@ -293,13 +296,13 @@ def cmd_diagnose(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from replan.compare import CURVES, TABLE_CSV, TABLE_MD, run_all, write_comparison
-    from replan.config import METHODS, build_config, load_overrides
+    from harness.config import METHODS, build_config, load_overrides
     from sims.tasks import load_task
+    from studies.compare import CURVES, TABLE_CSV, TABLE_MD, run_all, write_comparison
 
     _check_sims([args.sim])
     load_task(args.task)
-    methods = [m for m in METHODS if "oracle" not in m] if args.methods == ["all"] else args.methods
+    methods = list(METHODS) if args.methods == ["all"] else args.methods
     overrides = load_overrides(args.config) if args.config else None
     for method in methods:  # every name and option checked before the first run starts
         build_config(method, args.task, args.sim, args.seeds[0], args.budget, args.num_envs, overrides)
@@ -346,14 +349,14 @@ def cmd_sweep(args) -> int:
 
     from tqdm import tqdm
 
-    from replan import sweep
-    from replan.config import METHODS, build_config, load_overrides
+    from harness.config import METHODS, build_config, load_overrides
     from sims.tasks import load_task
+    from studies import sweep
 
     _check_sims(args.sims)
     for task in args.tasks:
         load_task(task)
-    methods = [m for m in METHODS if "oracle" not in m] if args.methods == ["all"] else args.methods
+    methods = list(METHODS) if args.methods == ["all"] else args.methods
     methods, tasks, sims, seeds = (list(dict.fromkeys(names)) for names in (methods, args.tasks, args.sims, args.seeds))
     stems = [Path(task).stem for task in tasks]
     if len(set(stems)) < len(stems):
@@ -413,7 +416,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from replan.report import ReportError, csv_text, markdown
+    from studies.report import ReportError, csv_text, markdown
 
     try:
         table = markdown(args.runs)
@@ -434,9 +437,9 @@ def cmd_report(args) -> int:
 def cmd_transfer(args) -> int:
     import datetime
 
-    from replan import transfer
-    from replan.config import build_config, load_overrides
+    from harness.config import build_config, load_overrides
     from sims.tasks import load_task
+    from studies import transfer
 
     if args.pairs < 2:
         raise UserError(f"--pairs must be at least 2 (a linear map needs several paired states), got {args.pairs}")
@@ -519,14 +522,14 @@ def _add_train_options(p) -> None:
     p.add_argument("--sim", default="pybullet", help="pybullet or sapien")
     p.add_argument("--method", default="replan")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1, help="environments collecting at once")
-    p.add_argument("--sim-backend", default=None, choices=["auto", "physx_cpu", "physx_cuda"],
+    p.add_argument("--sim-backend", default=None, choices=list(SIM_BACKEND_CHOICES),
                    help="SAPIEN only: physx_cuda simulates all --num-envs in one process on a GPU; "
                         "physx_cpu one per worker process (default auto: physx_cuda where a GPU exists)")
     p.add_argument("--out", default=None, help="run folder (default runs/<method>-<task>-<sim>-<budget>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--config", default=None, help="YAML file of config overrides (see replan/config.py)")
+    p.add_argument("--config", default=None, help="YAML file of config overrides (see harness/config.py)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
@@ -548,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check task files against the schema and both backends")
     p.add_argument("paths", nargs="+", help="task YAML files")
-    p.add_argument("--sim", default="both", choices=["pybullet", "sapien", "both"])
+    p.add_argument("--sim", default="both", choices=[*SIMULATORS, "both"])
     p.add_argument("--episodes", type=_positive_int, default=30, help="seeds to sample (checks the sampling rules)")
     p.set_defaults(func=cmd_validate)
 
@@ -588,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim", default="pybullet", help="pybullet or sapien")
     p.add_argument("--methods", nargs="+", default=["all"], help="method names, or all (default)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1)
     p.add_argument("--out", default=None, help="folder of the runs (default runs/compare-<task>-<sim>-<budget>)")
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
@@ -602,9 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="methods x tasks x simulators x seeds, in parallel or on Ray; compare's tables")
     p.add_argument("--methods", nargs="+", default=["all"], help="method names, or all (default)")
     p.add_argument("--tasks", nargs="+", required=True, help="task names or YAML paths")
-    p.add_argument("--sims", nargs="+", default=["pybullet", "sapien"])
+    p.add_argument("--sims", nargs="+", default=list(SIMULATORS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"])
+    p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1)
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
     p.add_argument("--out", default=None, help="folder of the grid (default runs/sweep-<budget>)")
@@ -646,7 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", nargs="+", default=None, metavar="FOLDER",
                    help="measure these run folders instead, each in the simulator it was not trained in")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--budget", default="quick", choices=["smoke", "quick", "paper"],
+    p.add_argument("--budget", default="quick", choices=list(BUDGETS),
                    help="budget of the runs (trained in runs/<method>-<task>-<sim>-<budget>-s<seed> if missing)")
     p.add_argument("--num-envs", type=_positive_int, default=1, help="environments of a run it trains")
     p.add_argument("--config", default=None, help="YAML overrides of the runs it trains")
@@ -668,8 +671,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0].startswith("--") and argv[0] not in ("--help", "-h"):
         argv = ["train", *argv]  # `replan-bench --sim sapien --task pick_place` trains
     args = build_parser().parse_args(argv)
-    from replan.config import ConfigError
-    from replan.train import RunError
+    from harness.config import ConfigError
+    from harness.train import RunError
     from sims.scene import SceneError
     from sims.tasks import UnknownTaskError
 

@@ -2,20 +2,19 @@
 
 Every number comes from a run folder's ``eval.json`` (evaluation on the fixed goal set; for a run
 stopped before its end, the last evaluation in ``metrics.jsonl``, marked so in the budget column)
-and ``diagnose.json`` (the method's own measurements, ``replan/diagnose.py``); nothing is typed in.
+and ``diagnose.json`` (the method's own measurements, ``studies/diagnose.py``); nothing is typed in.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 from pathlib import Path
 
-from replan.drm_warm_start import DRM_METHODS
-from replan.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION
+from harness.methods import METHOD_INFO
+from harness.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION
 from sims.sampling import GOAL_START_PROBABILITY
+from studies.tables import csv_table, markdown_table
 
 # (column title, file, key, format); a missing key prints as "-"
 COLUMNS = [
@@ -45,8 +44,6 @@ COLUMNS = [
     ("reward L1 robot/object", "diagnose", "reward_parts", "{}"),
 ]
 
-
-DRM_STATE_LATENT_METHODS = ("replan", "replan-no-cm", "replan-no-rem-cm")
 
 
 class ReportError(ValueError):
@@ -104,9 +101,10 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     goal_start_probability = config.get("exploration_goal_start_probability", GOAL_START_PROBABILITY)
     if config["exploration_object_starts"] == "start_or_goal" and goal_start_probability != GOAL_START_PROBABILITY:
         config["exploration_object_starts"] += f" (goal {goal_start_probability:g})"
-    if config.get("method") not in DRM_STATE_LATENT_METHODS:
+    info = METHOD_INFO.get(config.get("method"))
+    if info is None or not info.drm_state_latent:
         config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)
-    if config.get("method") in DRM_METHODS:  # where its DRM started (replan/drm_warm_start.py)
+    if info is not None and info.trains_drm:  # where its DRM started (harness/drm_warm_start.py)
         provenance = json.loads((path / PROVENANCE).read_text()) if (path / PROVENANCE).is_file() else {}
         source = provenance.get("drm_init")
         config["drm_from"] = f"{source['task']}, {source['sim']}, s{source['seed']}" if source else "scratch"
@@ -118,7 +116,7 @@ def drm_overrides(config: dict) -> str:
     """The run's DRM settings that differ from today's defaults for its method, task and budget, as
     "field=value, ..." ("defaults" when none do). Fields that a run folder lacks (it predates them)
     are not compared."""
-    from replan.config import BUDGETS, build_config
+    from harness.config import BUDGETS, build_config
 
     budget = str(config["budget"]["name"]).split("+")[0]
     if budget not in BUDGETS or "drm" not in config:
@@ -138,14 +136,8 @@ def rows(folders) -> list[list[str]]:
 
 
 def markdown(folders) -> str:
-    lines = ["| " + " | ".join(c[0] for c in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows(folders)]
-    return "\n".join(lines)
+    return markdown_table([c[0] for c in COLUMNS], rows(folders))
 
 
 def csv_text(folders) -> str:
-    out = io.StringIO()
-    writer = csv.writer(out)
-    writer.writerow([c[0] for c in COLUMNS])
-    writer.writerows(rows(folders))
-    return out.getvalue()
+    return csv_table([c[0] for c in COLUMNS], rows(folders))

@@ -12,13 +12,8 @@ by section, e.g.::
     td3:
       lr_actor: 0.001
 
-Budgets (Sec. IV of the paper for ``paper``):
-
-- ``smoke``: the whole pipeline in about a minute on 2 CPU cores (the end-to-end tests use it);
-- ``quick``: about an hour on 2 CPU cores; shows learning on ``push`` and ``pusher_1``;
-- ``paper``: 500-step episodes, 5 episodes per epoch, 1500 epochs (2000 for ``pusher_2`` and
-  ``pick_place``, as the paper's tasks 2 and 3), 30 evaluation goals, 128x128 images; for a GPU
-  or a cluster.
+The budgets are in ``harness/budgets.py``; each method's own section is registered next to its
+class (``rlcore/registry.py``).
 """
 
 from __future__ import annotations
@@ -26,98 +21,32 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import yaml
 
-from baselines.tdm import TDMConfig
-from baselines.vae import VAEConfig
-from replan.curiosity import CuriosityConfig
-from replan.drm import DRMConfig
-from replan.drm_warm_start import DRM_METHODS
-from replan.her import HERConfig
-from replan.planner import PlannerConfig
-from replan.rem import REMConfig
-from replan.td3 import TD3Config
+from harness.budgets import BUDGETS, LONG_TASKS, Budget
+from harness.methods import METHODS, SECTIONS, drm_methods, method_info
+from rlcore.errors import ConfigError
+from rlcore.her import HERConfig
+from rlcore.td3 import TD3Config
+from rlcore.tdm import TDMConfig
+from rlcore.vae import VAEConfig
+from sims.choices import SIM_BACKEND_CHOICES
 from sims.sampling import GOAL_START_PROBABILITY, OBJECT_STARTS
-from sims.vector import SIM_BACKEND_CHOICES as SIM_BACKENDS
 
-if TYPE_CHECKING:
-    from baselines.drgrl import DRGRLConfig
-    from baselines.leap import LEAPConfig
-    from baselines.ris import RISConfig
+__all__ = ["BUDGETS", "METHODS", "Budget", "ConfigError", "RunConfig", "build_config", "config_from_dict", "config_to_yaml",
+           "load_overrides"]
 
 
-class ConfigError(ValueError):
-    """A bad configuration value or override file (a user error: exit 2)."""
-
-
-@dataclass(frozen=True)
-class Budget:
-    name: str
-    exploration_episodes: int  # random-policy episodes whose images train the representation
-    representation_steps: int  # DRM (or VAE) training steps on those images
-    representation_batch: int
-    epochs: int
-    episodes_per_epoch: int
-    random_epochs: int  # epochs whose actions are uniformly random (TD3's warm-up)
-    policy_updates_per_epoch: int
-    rem_steps_per_epoch: int
-    batch_size: int
-    eval_goals: int
-    eval_every: int  # epochs between evaluations (the last epoch is always evaluated)
-    horizon: int | None = None  # None: the task file's horizon
-    image_size: int = 64
-    epochs_long_tasks: int | None = None  # pusher_2 / pick_place in the paper budget
-    diagnose_episodes: int = 16  # held-out exploration episodes for the diagnostics (replan/diagnose.py)
-    diagnose_grid: int = 10  # n x n grid of the object and robot sweeps (replan/consistency.py)
-
-
-BUDGETS: dict[str, Budget] = {
-    "smoke": Budget("smoke", exploration_episodes=2, representation_steps=20, representation_batch=8,
-                    epochs=2, episodes_per_epoch=1, random_epochs=1, policy_updates_per_epoch=20,
-                    rem_steps_per_epoch=10, batch_size=64, eval_goals=2, eval_every=1, horizon=40,
-                    diagnose_episodes=2, diagnose_grid=4),
-    "quick": Budget("quick", exploration_episodes=40, representation_steps=3000, representation_batch=16,
-                    epochs=150, episodes_per_epoch=2, random_epochs=3, policy_updates_per_epoch=200,
-                    rem_steps_per_epoch=100, batch_size=256, eval_goals=10, eval_every=25),
-    "paper": Budget("paper", exploration_episodes=200, representation_steps=100_000, representation_batch=16,
-                    epochs=1500, episodes_per_epoch=5, random_epochs=10, policy_updates_per_epoch=1000,
-                    rem_steps_per_epoch=500, batch_size=256, eval_goals=30, eval_every=50, horizon=500,
-                    image_size=128, epochs_long_tasks=2000),
-}
-LONG_TASKS = ("pusher_2", "pick_place")
-# each a `Method` built by replan.train.make_method; the replan-* ablations (Table I) are in replan/ablations.py
-METHODS = ("replan", "rig", "dr-grl", "leap", "ris", "replan-no-cm", "replan-no-drm", "replan-no-rem-cm")
-VAE_LATENT_DIMS = {"leap": 16}  # a method's own default vae.latent_dim (LEAP, REFERENCES.md); others: VAEConfig's 4
-WITHOUT_CURIOSITY = ("replan-no-cm", "replan-no-rem-cm")  # curiosity_enabled is false and cannot be set true
-WITHOUT_ROBOT_BRANCH = ("dr-grl",)  # drm.robot_branch is false and cannot be set true (baselines/drgrl.py)
 LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
 
 
-# baselines/leap.py, baselines/ris.py and baselines/drgrl.py hold the LEAP, RIS and DR-GRL methods,
-# which import this module (RunConfig, ConfigError); their config sections are therefore imported
-# when a RunConfig is made.
-def _drgrl_config():
-    from baselines.drgrl import DRGRLConfig
-
-    return DRGRLConfig()
-
-
-def _leap_config():
-    from baselines.leap import LEAPConfig
-
-    return LEAPConfig()
-
-
-def _ris_config():
-    from baselines.ris import RISConfig
-
-    return RISConfig()
-
-
 @dataclass(frozen=True)
-class RunConfig:
+class RunSettings:
+    """What every run has, whatever its method: the run's identity, its budget, exploration, and the
+    shared core's sections (TD3, HER, the VAE, the TDM). ``RunConfig`` adds the methods' own
+    sections."""
+
     method: str = "replan"
     task: str = "push"
     sim: str = "pybullet"
@@ -145,19 +74,12 @@ class RunConfig:
     # states; "none" is the paper's raw latent, whose robot part outweighs the object's ~7x
     latent_scaling: str = "parts"
     # a run folder whose trained DRM this run's DRM starts from, then trains on this run's images
-    # (replan/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch
+    # (harness/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch
     drm_init_from: str = ""
-    drm: DRMConfig = field(default_factory=DRMConfig)
-    rem: REMConfig = field(default_factory=REMConfig)
-    curiosity: CuriosityConfig = field(default_factory=CuriosityConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
     td3: TD3Config = field(default_factory=TD3Config)
     her: HERConfig = field(default_factory=lambda: HERConfig(future_p=0.7, generated_p=0.1))
-    vae: VAEConfig = field(default_factory=VAEConfig)  # RIG's, LEAP's, RIS's, replan-no-drm's representation (baselines/vae.py)
-    tdm: TDMConfig = field(default_factory=TDMConfig)  # replan-no-rem-cm's and LEAP's subgoal metric (baselines/tdm.py)
-    leap: LEAPConfig = field(default_factory=_leap_config)  # LEAP's planner (baselines/leap.py)
-    ris: RISConfig = field(default_factory=_ris_config)  # RIS's actor-critic (baselines/ris.py)
-    drgrl: DRGRLConfig = field(default_factory=_drgrl_config)  # DR-GRL's slots, reward, generated goals (baselines/drgrl.py)
+    vae: VAEConfig = field(default_factory=VAEConfig)  # RIG's, LEAP's, RIS's, replan-no-drm's representation (rlcore/vae.py)
+    tdm: TDMConfig = field(default_factory=TDMConfig)  # replan-no-rem-cm's and LEAP's subgoal metric (rlcore/tdm.py)
 
     def epochs(self) -> int:
         b = self.budget
@@ -167,6 +89,16 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         return _plain(dataclasses.asdict(self))
+
+
+# The methods' own sections (drm, rem, curiosity, planner, leap, ris, drgrl, ...), each registered
+# next to its dataclass (rlcore/registry.py), become fields of RunConfig with their defaults.
+RunConfig = dataclasses.make_dataclass(
+    "RunConfig", [(name, section, field(default_factory=section)) for name, section in SECTIONS.items()],
+    bases=(RunSettings,), frozen=True)
+RunConfig.__module__ = __name__
+RunConfig.__doc__ = """Everything that decides what a run does: ``RunSettings`` plus each registered method
+section (``config.drm``, ``config.leap``, ...)."""
 
 
 def _plain(value):
@@ -224,14 +156,13 @@ def load_overrides(path: str | Path) -> dict:
 
 def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_envs: int = 1,
                  overrides: dict | None = None) -> RunConfig:
-    if method not in METHODS:
-        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    info = method_info(method)
     if budget not in BUDGETS:
         raise ConfigError(f"unknown budget {budget!r}; choose one of {', '.join(BUDGETS)}")
     if num_envs < 1:
         raise ConfigError(f"--num-envs must be at least 1, got {num_envs}")
     config = RunConfig(method=method, task=task, sim=sim, seed=seed, num_envs=num_envs, budget=BUDGETS[budget],
-                       curiosity_enabled=method not in WITHOUT_CURIOSITY)
+                       curiosity_enabled=info.curiosity)
     if BUDGETS[budget].image_size != config.drm.image_size:
         config = dataclasses.replace(config, drm=dataclasses.replace(
             config.drm, image_size=BUDGETS[budget].image_size,
@@ -240,10 +171,10 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
             robot_rgb_decode_px=config.drm.robot_rgb_decode_px * BUDGETS[budget].image_size // config.drm.image_size))
     if BUDGETS[budget].image_size != config.vae.image_size:
         config = dataclasses.replace(config, vae=dataclasses.replace(config.vae, image_size=BUDGETS[budget].image_size))
-    if method in WITHOUT_ROBOT_BRANCH:  # before the overrides, which may not turn it back on
+    if not info.robot_branch:  # before the overrides, which may not turn it back on
         config = dataclasses.replace(config, drm=dataclasses.replace(config.drm, robot_branch=False))
-    if method in VAE_LATENT_DIMS:  # before the overrides: a `vae: {latent_dim: ...}` override still wins
-        config = dataclasses.replace(config, vae=dataclasses.replace(config.vae, latent_dim=VAE_LATENT_DIMS[method]))
+    if info.vae_latent_dim is not None:  # before the overrides: a `vae: {latent_dim: ...}` override still wins
+        config = dataclasses.replace(config, vae=dataclasses.replace(config.vae, latent_dim=info.vae_latent_dim))
     if overrides:
         overrides = dict(overrides)
         if "budget" in overrides:  # a budget override edits the chosen budget's fields
@@ -262,19 +193,19 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         raise ConfigError(f"drm.restart_check_step ({config.drm.restart_check_step}) is past the {config.budget.name} "
                           f"budget's {config.budget.representation_steps} DRM steps, so drm.restarts would never "
                           "apply: set drm.restart_check_step to at most budget.representation_steps")
-    if config.sim_backend not in SIM_BACKENDS:
-        raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKENDS)}, got {config.sim_backend!r}")
+    if config.sim_backend not in SIM_BACKEND_CHOICES:
+        raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKEND_CHOICES)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:
         raise ConfigError(f"latent_scaling must be one of {', '.join(LATENT_SCALINGS)}, got {config.latent_scaling!r}")
-    if method in WITHOUT_CURIOSITY and config.curiosity_enabled:
+    if not info.curiosity and config.curiosity_enabled:
         raise ConfigError(f"{method} is REPlan without the curiosity module: curiosity_enabled cannot be true "
                           "(use --method replan for REPlan with curiosity)")
-    if method in WITHOUT_ROBOT_BRANCH and config.drm.robot_branch:
+    if not info.robot_branch and config.drm.robot_branch:
         raise ConfigError(f"{method} has no robot branch: drm.robot_branch cannot be true "
                           "(use --method replan for DRM with its robot branch)")
-    if config.drm_init_from and method not in DRM_METHODS:
+    if config.drm_init_from and not info.trains_drm:
         raise ConfigError(f"drm_init_from starts a DRM, and {method} trains none; it applies to "
-                          f"{', '.join(DRM_METHODS)}")
+                          f"{', '.join(drm_methods())}")
     return config
 
 

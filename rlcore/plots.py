@@ -1,4 +1,6 @@
-"""Figures of a run: the learning curve, and each method's own (REPlan: the DRM decomposition, Fig. 4)."""
+"""Figures the methods and the training loop draw: the learning curve, Fig. 3's subgoal
+sequence, Fig. 5's consistency embeddings and Fig. 6's reachability heatmap; each written
+atomically (``rlcore/atomic.py``)."""
 
 from __future__ import annotations
 
@@ -7,9 +9,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
-from replan.run_folder import atomic_path  # noqa: E402
+from rlcore.atomic import atomic_path  # noqa: E402
+
+__all__ = ["plt", "save", "learning_curve", "consistency_embeddings", "reachability_heatmap", "subgoal_sequence"]
 
 
 def save(fig, path) -> None:
@@ -34,34 +37,6 @@ def learning_curve(rows: list[dict], path, title: str) -> None:
     axes[0].set_ylim(-0.02, 1.02)
     axes[0].legend(loc="upper left", fontsize=8)
     fig.suptitle(title)
-    save(fig, path)
-
-
-def drm_decomposition(drm, images: np.ndarray, path, n: int = 4) -> None:
-    """Like the paper's Fig. 4: image, reconstruction, robot mask, object mask (the cells that look
-    like objects), the other cells (over robot parts the robot mask missed), background, and the
-    glimpse of the object cell ``state_latent`` chose."""
-    from replan.drm import images_to_tensor
-
-    x = images_to_tensor(images[:n])
-    with torch.no_grad():
-        out = drm.encode(x)
-        objects = drm.object_mask(x, out)
-        others = (out.mask_objects - objects).clamp(0, 1)
-        chosen = drm.object_cells(x, 1)[:, 0]
-    columns = ["image", "reconstruction", "robot mask", "object mask", "other cells", "background", "object glimpse"]
-    fig, axes = plt.subplots(n, len(columns), figsize=(1.6 * len(columns), 1.6 * n), squeeze=False)
-    for i in range(n):
-        panels = [
-            images[i], out.recon[i].permute(1, 2, 0).clamp(0, 1).numpy(), out.mask_robot[i, 0].numpy(),
-            objects[i, 0].numpy(), others[i, 0].numpy(), out.rgb_bg[i].permute(1, 2, 0).clamp(0, 1).numpy(),
-            out.glimpses[i, chosen[i]].permute(1, 2, 0).clamp(0, 1).numpy(),
-        ]
-        for j, (ax, panel) in enumerate(zip(axes[i], panels)):
-            ax.imshow(panel, cmap="gray" if panel.ndim == 2 else None, vmin=0, vmax=1 if panel.ndim == 2 else None)
-            ax.set_xticks([]), ax.set_yticks([])
-            if i == 0:
-                ax.set_title(columns[j], fontsize=7)
     save(fig, path)
 
 
@@ -132,27 +107,4 @@ def subgoal_sequence(method, episode, seen_images: np.ndarray, seen_latents: np.
             ax.set_xlim(-0.5, size - 0.5), ax.set_ylim(size - 0.5, -0.5)
             if j == 0:
                 ax.set_ylabel(rows[i], fontsize=8)
-    save(fig, path)
-
-
-def comparison_curves(curves: dict, path, title: str, start_distance: float | None = None) -> None:
-    """Like the paper's Fig. 2: per method, the evaluation success rate against environment steps,
-    mean over seeds with a band of one standard deviation; beside it the mean final object-goal
-    distance on the same goals (it moves before the success rate does), with the goals' mean start
-    distance as a dashed line (where a policy that never moves the object stays)."""
-    fig, (ax_success, ax_distance) = plt.subplots(1, 2, figsize=(10, 3.6), layout="constrained")
-    for method, curve in curves.items():
-        steps, seeds = curve["steps"], len(curve["success"])
-        for ax, key, low, high in ((ax_success, "success", 0.0, 1.0), (ax_distance, "final_distance", 0.0, np.inf)):
-            mean, std = curve[key].mean(0), curve[key].std(0)
-            ax.plot(steps, mean, label=f"{method} ({seeds} seed{'s' if seeds > 1 else ''})")
-            ax.fill_between(steps, np.clip(mean - std, low, high), np.clip(mean + std, low, high), alpha=0.2)
-    if start_distance is not None:
-        start = ax_distance.axhline(start_distance, color="0.3", linestyle="--", linewidth=1)
-        ax_distance.legend([start], ["start distance (not moving the object)"], fontsize=7)
-    ax_success.set(xlabel="environment steps", ylabel="success rate (evaluation goals)", ylim=(-0.02, 1.02), title=title)
-    ax_distance.set(xlabel="environment steps", ylabel="final object-goal distance (m)", title="mean over the goals")
-    for ax in (ax_success, ax_distance):
-        ax.grid(alpha=0.3)
-    ax_success.legend(fontsize=7)
     save(fig, path)

@@ -4,7 +4,7 @@
                  their start or their goal region: ``exploration_object_starts``, a choice the
                  paper leaves open)
     representation  DRM (or a baseline's encoder) steps, checkpointed every REPRESENTATION_CHUNK steps;
-                 with ``drm_init_from`` DRM starts from another run's (``replan/drm_warm_start.py``);
+                 with ``drm_init_from`` DRM starts from another run's (``harness/drm_warm_start.py``);
                  a DRM restarted for having found no object (``DRMConfig.restarts``) gets the
                  full budget of steps again
     epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
 
 import gymnasium as gym
 import imageio.v2 as imageio
@@ -32,23 +31,24 @@ import torch
 from tqdm.auto import tqdm
 
 import sims
-from replan.config import RunConfig, config_from_dict, config_to_yaml
-from replan.drm_warm_start import DRMSource, WarmStartError, load_drm_source, warm_start
-from replan.exploration import StickyRandomActions
-from replan.her import HERReplayBuffer
-from replan.method import EnvSpec, Method
-from replan.run_folder import (
+from harness.config import RunConfig, config_from_dict, config_to_yaml
+from harness.drm_warm_start import DRMSource, WarmStartError, load_drm_source, warm_start
+from harness.methods import method_info
+from harness.run_folder import (
     CONFIG,
     EVAL,
     PROVENANCE,
     REPRESENTATION,
     FolderBusy,
     RunFolder,
-    atomic_path,
     provenance,
-    write_json,
-    write_text,
 )
+from rlcore.atomic import atomic_path, write_json, write_text
+from rlcore.exploration import StickyRandomActions
+from rlcore.her import HERReplayBuffer
+from rlcore.method import EnvSpec, Method
+from rlcore.plots import learning_curve
+from rlcore.rollouts import Episodes, run_episodes
 from sims.sampling import GOAL_START_PROBABILITY
 from sims.tasks import resolve_task
 
@@ -85,18 +85,6 @@ def env_spec(scene, config: RunConfig) -> EnvSpec:
                    n_objects=n_objects)
 
 
-@dataclass
-class Episodes:
-    latents: np.ndarray  # N, T+1, D
-    actions: np.ndarray  # N, T, A
-    goals: np.ndarray  # N, T, D (what the policy was conditioned on)
-    bonus: np.ndarray  # N, T
-    success: np.ndarray  # N (planar object-goal distance < radius at the last step)
-    final_distance: np.ndarray  # N
-    start_distance: np.ndarray  # N (the same distance right after reset)
-    frames: list | None = None  # camera | goal images of env 0, when recorded
-
-
 def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generator,
                    object_starts: str = "task", goal_start_probability: float = GOAL_START_PROBABILITY) -> np.ndarray:
     obs, _ = envs.reset(seed=seeds, options={"object_starts": object_starts,
@@ -107,38 +95,6 @@ def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generato
         obs, *_ = envs.step(policy())
         images.append(obs["observation"])
     return np.concatenate(images, axis=0)
-
-
-def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
-                 random_action_p: float, rng: np.random.Generator, record: bool = False) -> Episodes:
-    obs, reset_info = envs.reset(seed=seeds)
-    goal_images = np.stack(envs.get_attr("goal_image"))
-    z = method.encode(obs["observation"])
-    method.start_episodes(z, method.encode(goal_images), explore)
-    latents, actions, goals, bonus = [z], [], [], []
-    frames = [np.concatenate([obs["observation"][0], goal_images[0]], axis=1)] if record else None
-    info = {}
-    for t in range(horizon):
-        action, goal = method.act(z, t, explore, rng)
-        if random_actions:
-            action = rng.uniform(-1, 1, size=action.shape).astype(np.float32)
-        elif explore and random_action_p > 0:
-            swap = rng.random(len(action)) < random_action_p
-            action[swap] = rng.uniform(-1, 1, size=action[swap].shape)
-        obs, _, _, _, info = envs.step(action)
-        z = method.encode(obs["observation"])
-        bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
-        latents.append(z)
-        actions.append(action)
-        goals.append(goal)
-        if record:
-            frames.append(np.concatenate([obs["observation"][0], goal_images[0]], axis=1))
-    return Episodes(
-        latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
-        bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),
-        final_distance=np.asarray(info["object_goal_distance"], dtype=np.float64),
-        start_distance=np.asarray(reset_info["object_goal_distance"], dtype=np.float64), frames=frames,
-    )
 
 
 def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str | None = None) -> dict:
@@ -170,16 +126,8 @@ def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str |
 
 # -- the run --------------------------------------------------------------------------------------
 def make_method(config: RunConfig, spec: EnvSpec) -> Method:
-    from baselines.drgrl import DRGRL
-    from baselines.leap import LEAP
-    from baselines.rig import RIG
-    from baselines.ris import RIS
-    from replan.ablations import REPlanNoCM, REPlanNoDRM, REPlanNoREMCM
-    from replan.agent import REPlan
-
-    methods = {"replan": REPlan, "rig": RIG, "dr-grl": DRGRL, "leap": LEAP, "ris": RIS, "replan-no-cm": REPlanNoCM,
-               "replan-no-drm": REPlanNoDRM, "replan-no-rem-cm": REPlanNoREMCM}  # build_config checked config.METHODS
-    return methods[config.method](config, spec, config.seed)
+    """The run's method, built from the registry (``harness/methods.py``); ``build_config`` checked its name."""
+    return method_info(config.method).cls(config, spec, config.seed)
 
 
 def _rng_state(rng: np.random.Generator) -> dict:
@@ -299,8 +247,6 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
                    "budget": budget.name, "env_steps": state["env_steps"], "epochs": state["epoch"],
                    "wall_s": time.monotonic() - started, "representation": state.get("representation", {})})
     write_json(folder.path / EVAL, result)
-    from replan.figures import learning_curve
-
     learning_curve(folder.metrics(), folder.figures / "learning_curve.png",
                    f"{config.method} on {config.task} ({config.sim})")
     write_diagnostics(method, config, scene, folder, images)

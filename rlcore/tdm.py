@@ -30,7 +30,7 @@ Choices where the sources are silent, or that differ from them (each a ``TDMConf
   formulation); time-limit ends are never terminal; every target is clipped to <= 0, since every
   reward is a negative distance;
 - the horizon enters every network as the scalar tau / max_tau next to the normalised latents
-  (running mean / std, ``replan.td3.RunningNormalizer``); tau is drawn uniformly from
+  (running mean / std, ``rlcore.td3.RunningNormalizer``); tau is drawn uniformly from
   {0, ..., max_tau} for every sampled transition, independently of the goal (the paper's
   "tau relabelling");
 - ``max_tau``: 25 in LEAP's pusher (100-step episodes, REFERENCES.md), so by default it scales
@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from replan.td3 import RunningNormalizer, mlp
+from rlcore.td3 import RunningNormalizer, mlp
 
 LEAP_HORIZON, LEAP_MAX_TAU = 100, 25
 

@@ -12,8 +12,8 @@ one reparameterised sample of z per image, the log-likelihood summed over pixels
 the KL summed over latent dimensions, both averaged over the batch.
 
 The networks are DRM's building blocks (``replan/drm.py``), so every method's representation has
-the same convolutional capacity: ``_VectorEncoder`` (stride-2 4x4 convolutions down to 4x4, a
-linear head to mu and a softplus sigma) and ``_Decoder`` (a linear map to 4x4, then
+the same convolutional capacity: ``VectorEncoder`` (stride-2 4x4 convolutions down to 4x4, a
+linear head to mu and a softplus sigma) and ``Decoder`` (a linear map to 4x4, then
 nearest-upsample + 3x3 convolution per octave) emitting Bernoulli logits.
 
 Numbers from the reference RIG pusher (rlkit ``examples/rig/pusher/rig.py``, 84x84 images):
@@ -32,7 +32,7 @@ that differ from it:
 - batches are the budget's ``representation_batch`` (16 in ``quick``/``paper``; rlkit: 128),
   drawn with replacement, for the budget's ``representation_steps`` steps (rlkit: 501 epochs
   over 10,000 images); no held-out split and no online fine-tuning: the VAE is frozen before RL,
-  as every ``Method`` here (``replan/method.py``).
+  as every ``Method`` here (``rlcore/method.py``).
 """
 
 from __future__ import annotations
@@ -44,9 +44,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from replan.drm import _Decoder, _VectorEncoder, images_to_tensor
+from rlcore.conv import Decoder, VectorEncoder, images_to_tensor
+from rlcore.errors import ConfigError
+from rlcore.method import EnvSpec, freeze
 
 ENCODE_BATCH = 64
+HEALTH_SAMPLE = 512  # exploration images scored after training
 
 
 @dataclass(frozen=True)
@@ -55,15 +58,15 @@ class VAEConfig:
     latent_dim: int = 4  # rlkit's RIG pusher: representation_size=4
     beta: float = 10.0 / 128  # rlkit's RIG pusher (84 px); not rescaled for 64 px
     lr: float = 1e-3
-    decoder_width: int = 64  # channels of the decoder's 4x4 map (DRM's ``_Decoder`` default)
+    decoder_width: int = 64  # channels of the decoder's 4x4 map (DRM's ``Decoder`` default)
 
 
 class VAE(nn.Module):
     def __init__(self, config: VAEConfig = VAEConfig()):
         super().__init__()
         self.config = config
-        self.encoder = _VectorEncoder(config.image_size, config.latent_dim)
-        self.decoder = _Decoder(config.latent_dim, 3, config.image_size, base_width=config.decoder_width)
+        self.encoder = VectorEncoder(config.image_size, config.latent_dim)
+        self.decoder = Decoder(config.latent_dim, 3, config.image_size, base_width=config.decoder_width)
 
     def optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.parameters(), lr=self.config.lr)
@@ -136,3 +139,73 @@ class VAE(nn.Module):
             mse.append(((torch.sigmoid(logits) - x) ** 2).mean(dim=(1, 2, 3)))
         return {"recon": float(torch.cat(recon).mean()), "kl": float(torch.cat(kl).mean()),
                 "mse": float(torch.cat(mse).mean())}
+
+
+def fit_vae(vae: VAE, optimizer, images: np.ndarray, steps: int, batch_size: int,
+            rng: np.random.Generator) -> dict[str, float]:
+    """``steps`` VAE steps on random batches (with replacement) of ``images``; the last step's losses."""
+    metrics = {}
+    for _ in range(steps):
+        batch = images[rng.integers(0, len(images), size=batch_size)]
+        metrics = vae.train_step(images_to_tensor(batch), optimizer)
+    return metrics
+
+
+def vae_health(vae: VAE, images: np.ndarray, latents: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+    """A frozen VAE's health on (up to ``HEALTH_SAMPLE`` of) the exploration images: reconstruction,
+    KL, and how close the aggregate posterior of the means ``latents`` is to the prior N(0, I)."""
+    sample = images[rng.choice(len(images), size=min(len(images), HEALTH_SAMPLE), replace=False)]
+    metrics = vae.evaluate(sample)
+    metrics["latent_mean_abs"] = float(np.abs(latents.mean(0)).mean())
+    metrics["latent_std"] = float(latents.std(0).mean())
+    return {f"vae/{k}": v for k, v in metrics.items()}
+
+
+class VAERepresentation:
+    """The representation RIG, LEAP and RIS share: a beta-VAE trained on the exploration images,
+    then frozen (``freeze``); a state is its posterior mean; the exploration latents are kept."""
+
+    def _init_vae(self, config, spec: EnvSpec, seed: int) -> None:
+        if config.vae.image_size != spec.image_size:
+            raise ConfigError(f"vae.image_size is {config.vae.image_size} but the budget's images are "
+                              f"{spec.image_size} px; set both to the same size")
+        self.config, self.spec = config, spec
+        torch.manual_seed(seed)
+        self.vae = VAE(config.vae)
+        self.vae_optimizer = self.vae.optimizer()
+        self.latent_dim = config.vae.latent_dim
+        self.exploration_latents = np.zeros((0, self.latent_dim), dtype=np.float32)
+        self.rng = np.random.default_rng(seed)
+        self.frozen = False
+
+    def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:
+        """``steps`` more VAE steps on random batches (the budget's ``representation_batch``) of ``images``."""
+        return fit_vae(self.vae, self.vae_optimizer, images, steps, self.config.budget.representation_batch, rng)
+
+    def finish_representation(self, images: np.ndarray) -> dict[str, float]:
+        """Freeze the VAE and keep the exploration latents; report how well it reconstructs and
+        how close the aggregate posterior of the means is to the prior N(0, I)."""
+        self._freeze()
+        self.exploration_latents = self.encode(images)
+        return vae_health(self.vae, images, self.exploration_latents, self.rng)
+
+    def _freeze(self) -> None:
+        self.frozen = True
+        freeze(self.vae)
+
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        """The VAE's posterior means."""
+        return self.vae.encode_images(images)
+
+    def _vae_state(self) -> dict:
+        return {"vae": self.vae.state_dict(), "vae_optimizer": self.vae_optimizer.state_dict(),
+                "exploration_latents": self.exploration_latents, "rng": self.rng.bit_generator.state,
+                "frozen": self.frozen}
+
+    def _load_vae_state(self, state: dict) -> None:
+        self.vae.load_state_dict(state["vae"])
+        self.vae_optimizer.load_state_dict(state["vae_optimizer"])
+        self.exploration_latents = state["exploration_latents"]
+        self.rng.bit_generator.state = state["rng"]
+        if state["frozen"]:
+            self._freeze()

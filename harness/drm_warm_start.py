@@ -32,9 +32,8 @@ import numpy as np
 import torch
 import yaml
 
+from harness.methods import drm_methods
 from replan.drm import DRM, DRMConfig, start_background
-
-DRM_METHODS = ("replan", "replan-no-cm", "replan-no-rem-cm", "dr-grl")  # the methods that train a DRM
 
 
 class WarmStartError(ValueError):
@@ -61,7 +60,7 @@ def load_drm_source(run_folder: str, drm_config: DRMConfig) -> DRMSource:
                              "'representation'); resume it first, or start from another run")
     if "drm" not in checkpoint["method"]:
         raise WarmStartError(f"drm_init_from: {run_folder} is a {source['method']} run, which trains no DRM; "
-                             f"give a run of {', '.join(DRM_METHODS)}")
+                             f"give a run of {', '.join(drm_methods())}")
     state = checkpoint["method"]["drm"]
     try:
         DRM(drm_config).load_state_dict(state)

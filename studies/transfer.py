@@ -13,7 +13,7 @@ each state copied into the other and rendered there) gives the two shifts one at
     aligned     B        B        the same, every latent passed through the alignment map first
 
 Rendering shift, on the same states rendered by both simulators (``collect_labelled_pairs``: the
-frames ``replan.diagnose.collect_labelled`` takes, same seed, actions and frames, so the in-sim
+frames ``studies.diagnose.collect_labelled`` takes, same seed, actions and frames, so the in-sim
 column is measured on exactly the frames of the run's diagnose.json): DRM's robot / object mask
 IoU, the object position read from the latent by a linear probe refitted on these images and by
 the probe fitted on the training simulator's images, the reconstruction error, and the distance
@@ -21,7 +21,7 @@ between the latents of the same state in both renderers (the method's own reward
 that over the mean distance between two different frames in the training renderer: below 1, a
 state moves less than states differ); REM's pair accuracy on the in-sim policy's trajectories,
 re-rendered by B. Policy conditions (the run's fixed evaluation goals,
-``replan.train.evaluation_seeds``): success rate, final object-goal distance and REM's accuracy on
+``harness.train.evaluation_seeds``): success rate, final object-goal distance and REM's accuracy on
 the policy's own trajectories.
 
 Alignment (the paper's sim-to-real recipe, Sec. IV-G): "a simple linear mapping of robot
@@ -56,8 +56,6 @@ Choices where the issue and the paper are silent:
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,17 +63,27 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
+import yaml
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tqdm.auto import tqdm
 
 import sims
-from replan.diagnose import drm_scores, linear_probe_error, object_position_scores
-from replan.exploration import StickyRandomActions
-from replan.run_folder import CONFIG, EVAL, write_json, write_text
+from harness.config import config_from_dict
+from harness.run_folder import CONFIG, EVAL
+from harness.train import EVAL_SEED_BASE, RunError, evaluation_seeds, load_trained, train
+from replan.diagnostics import drm_decomposition, drm_scores
+from rlcore.atomic import write_json, write_text
+from rlcore.conv import images_to_tensor
+from rlcore.exploration import StickyRandomActions
+from rlcore.plots import plt, save
+from rlcore.probes import DIAGNOSE_SEED, linear_probe_error, object_position_scores
+from rlcore.rollouts import run_episodes
+from rlcore.vae_diagnostics import vae_figure
+from sims.choices import check_simulator
+from studies.tables import csv_table, markdown_table
 
 PAIRS = 50  # K paired states for the alignment map
 RIDGE = 1e-4  # the alignment fit's penalty, relative to the mean input variance
-DIAGNOSE_SEED = 12345  # replan.diagnose's held-out episodes: the in-sim column sees diagnose.json's frames
 PAIRS_SEED = 54321
 REM_PAIRS_SEED = 777
 PAIR_FIGURE_FRAMES = 4
@@ -109,21 +117,15 @@ POLICY_CONDITIONS = ("images", "physics", "both", "aligned")
 
 
 def other_sim(sim: str) -> str:
-    others = [s for s in sims.SIMULATORS if s != sim]
-    if sim not in sims.SIMULATORS or len(others) != 1:
-        raise ValueError(f"unknown simulator {sim!r}; choose one of {', '.join(sims.SIMULATORS)}")
-    return others[0]
+    """The simulator a run trained in ``sim`` is measured in (there are two)."""
+    check_simulator(sim)
+    return next(s for s in sims.SIMULATORS if s != sim)
 
 
 # -- run folders ------------------------------------------------------------------------------------
 def ensure_trained(config, folder: str | Path, progress: bool = True) -> Path:
     """``folder`` holding a finished run of ``config``: reused when it has an evaluation, resumed
-    when it was interrupted, trained otherwise (``replan.train.train``)."""
-    import yaml
-
-    from replan.config import config_from_dict
-    from replan.train import RunError, train
-
+    when it was interrupted, trained otherwise (``harness.train.train``)."""
     folder = Path(folder)
     if (folder / EVAL).is_file() and (folder / CONFIG).is_file():
         saved = config_from_dict(yaml.safe_load((folder / CONFIG).read_text()))
@@ -145,9 +147,7 @@ class TrainedRun:
 
 
 def load_trained_run(folder: str | Path) -> TrainedRun:
-    """A run folder's config and trained method (``replan.train.load_trained``)."""
-    from replan.train import load_trained
-
+    """A run folder's config and trained method (``harness.train.load_trained``)."""
     config, scene, method = load_trained(str(folder))
     return TrainedRun(Path(folder), config, scene, method)
 
@@ -167,7 +167,7 @@ def render_pair(env) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = None) -> tuple[dict, dict]:
-    """``replan.diagnose.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
+    """``studies.diagnose.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
     each rendered by both simulators: (the physics simulator's data, the other's). Both share the
     object positions and episode numbers; only the images and masks differ."""
     base = env.unwrapped
@@ -317,7 +317,7 @@ def _finite(value) -> float | None:
 
 def position_features(method, latents: np.ndarray) -> np.ndarray:
     """The part of a latent that carries the objects' positions: REPlan's z^where, DR-GRL's slot
-    centres, or the whole latent (a VAE's), as ``replan.diagnose`` reads positions from it."""
+    centres, or the whole latent (a VAE's), as ``studies.diagnose`` reads positions from it."""
     if hasattr(method, "slot_centres"):
         return method.slot_centres(latents)
     parts = latent_parts(method)
@@ -327,8 +327,6 @@ def position_features(method, latents: np.ndarray) -> np.ndarray:
 
 
 def reconstruction_mse(method, images: np.ndarray, batch: int = 64) -> float | None:
-    from replan.drm import images_to_tensor
-
     if getattr(method, "drm", None) is not None:
         with torch.no_grad():
             errors = [((method.drm.encode(x).recon - x) ** 2).mean(dim=(1, 2, 3)).numpy()
@@ -410,8 +408,6 @@ def run_policy(method, env, seeds: list[int], horizon: int, acting_seed: int = 0
     """Evaluation-mode episodes of the trained policy on ``seeds`` (one env), acting seeded by
     ``acting_seed`` (``Method.seeded_acting``): success rate, mean final distance, the latent
     trajectories (E, T+1, D) and REM's pair accuracy on them."""
-    from replan.train import run_episodes
-
     envs = SyncVectorEnv([lambda: env], autoreset_mode=AutoresetMode.DISABLED)
     rng = np.random.default_rng(acting_seed)
     with method.seeded_acting(acting_seed):
@@ -432,8 +428,6 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
                      figures: str | Path | None = None, progress: bool = False) -> dict:
     """The run measured in-sim (``reference``) and under each shift towards ``eval_sim``
     (``transfer``): the rows of ``ROWS``, None where a metric does not apply."""
-    from replan.train import EVAL_SEED_BASE, evaluation_seeds
-
     torch.set_num_threads(1)
     config, scene, method = run.config, run.scene, run.method
     train_sim = config.sim
@@ -441,7 +435,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
         raise ValueError(f"the evaluation simulator must differ from the training one ({train_sim})")
     episodes = episodes or config.budget.diagnose_episodes
     seeds = evaluation_seeds(config.seed, config.budget.eval_goals)
-    acting_seed = EVAL_SEED_BASE + config.seed  # as replan.train.evaluate: every condition acts on the same draws
+    acting_seed = EVAL_SEED_BASE + config.seed  # as harness.train.evaluate: every condition acts on the same draws
     reference, transfer = {}, {}
     stages = tqdm(total=7, desc=f"{method.name} {train_sim} -> {eval_sim}", unit="stage", disable=not progress)
     done = []
@@ -526,13 +520,11 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
 # -- figures ----------------------------------------------------------------------------------------
 def pair_figure(method, own: np.ndarray, other: np.ndarray, train_sim: str, eval_sim: str, path: Path) -> None:
     """The same states as each simulator renders them, side by side, each with the method's own
-    picture of them: DRM's decomposition (``replan.figures.drm_decomposition``), a VAE's
-    reconstructions (``baselines.rig.vae_figure``), or the images alone."""
+    picture of them: DRM's decomposition (``studies.figures.drm_decomposition``), a VAE's
+    reconstructions (``rlcore.vae_diagnostics.vae_figure``), or the images alone."""
     import tempfile
 
     import imageio.v2 as imageio
-
-    from replan.figures import drm_decomposition, plt, save
 
     panels = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -542,8 +534,6 @@ def pair_figure(method, own: np.ndarray, other: np.ndarray, train_sim: str, eval
             if drm is not None and drm.config.robot_branch:
                 drm_decomposition(drm, images, panel, n=len(images))
             elif getattr(method, "vae", None) is not None:
-                from baselines.rig import vae_figure
-
                 vae_figure(method.vae, images, panel, seed=DIAGNOSE_SEED)
             else:
                 fig, axes = plt.subplots(len(images), 1, figsize=(1.6, 1.6 * len(images)), squeeze=False)
@@ -607,33 +597,25 @@ def format_value(value, fmt: str, measured: bool = True) -> str:
 
 def markdown(measurements: list[dict]) -> str:
     headings = [h for h, _, _ in columns(measurements)]
-    lines = ["| task | method | shift | metric | " + " | ".join(headings) + " |",
-             "|" + "---|" * (4 + len(headings))]
-    for row in matrix_rows(measurements):
-        cells = [format_value(row["values"].get(h), row["format"], h in row["values"]) for h in headings]
-        lines.append(f"| {row['task']} | {row['method']} | {row['condition']} | {row['metric']} | "
-                     + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return markdown_table(["task", "method", "shift", "metric", *headings],
+                          [[row["task"], row["method"], row["condition"], row["metric"],
+                            *(format_value(row["values"].get(h), row["format"], h in row["values"]) for h in headings)]
+                           for row in matrix_rows(measurements)])
 
 
 def csv_text(measurements: list[dict]) -> str:
     headings = [h for h, _, _ in columns(measurements)]
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["task", "method", "shift", "metric", "key", *headings])
-    for row in matrix_rows(measurements):
-        cells = [("" if h not in row["values"] else "n/a" if row["values"][h] is None else f"{row['values'][h]:.6g}")
-                 for h in headings]
-        writer.writerow([row["task"], row["method"], row["condition"], row["metric"], row["key"], *cells])
-    return buffer.getvalue()
+    return csv_table(["task", "method", "shift", "metric", "key", *headings],
+                     [[row["task"], row["method"], row["condition"], row["metric"], row["key"],
+                       *("" if h not in row["values"] else "n/a" if row["values"][h] is None else f"{row['values'][h]:.6g}"
+                         for h in headings)]
+                      for row in matrix_rows(measurements)])
 
 
 def matrix_figure(measurements: list[dict], path: Path) -> None:
     """The matrix as a heatmap, each row's colours normalised to its own range (n/a grey, blank
     where not measured), annotated with the values."""
     from matplotlib.colors import ListedColormap
-
-    from replan.figures import plt, save
 
     headings = [h for h, _, _ in columns(measurements)]
     rows = matrix_rows(measurements)

@@ -1,4 +1,4 @@
-"""What the training loop (``replan/train.py``) asks of a method; REPlan and every baseline implement it.
+"""What the training loop (``harness/train.py``) asks of a method; REPlan and every baseline implement it.
 
 A method sees only what the GoalEnv shows: camera images, the goal image, and the action space
 (``EnvSpec``). The loop drives it through Algorithm 1's stages:
@@ -12,7 +12,7 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
    transition; zero for methods without one).
 3. ``train_epoch(buffer, trajectories, rng)`` after each epoch's episodes.
 4. ``diagnose`` once training is done: the method's own measurements and figures (REPlan's DRM
-   against ground truth, REM, subgoals: ``replan/diagnose.py``), saved as diagnose.json.
+   against ground truth, REM, subgoals: ``studies/diagnose.py``), saved as diagnose.json.
 
 ``state_dict`` / ``load_state_dict`` make a run resumable; ``latent_reward`` is the reward the
 replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's generated goals.

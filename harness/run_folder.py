@@ -23,12 +23,12 @@ import json
 import os
 import platform
 import subprocess
-import tempfile
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
-from replan.machine import machine_description
+from harness.machine import machine_description
+from rlcore.atomic import atomic_path, write_text
 from sims.scene import file_sha256
 from sims.vector import resolve_sim_backend
 
@@ -41,47 +41,6 @@ def default_run_folder(config) -> Path:
     """Where ``replan-bench train`` puts a run without ``--out``: runs/<method>-<task>-<sim>-<budget>-s<seed>
     (``transfer`` looks for finished runs there)."""
     return Path(f"runs/{config.method}-{Path(config.task).stem}-{config.sim}-{config.budget.name}-s{config.seed}")
-
-
-def _umask() -> int:
-    """The process's umask, read without changing it where Linux says it (``os.umask`` can only set
-    it, and setting it briefly to 0 would race with other threads creating files)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("Umask:"):
-                return int(line.split()[1], 8)
-    except OSError:
-        pass
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-@contextmanager
-def atomic_path(final: Path):
-    """Yield a temporary path next to ``final``; move it into place only on success, with the
-    permissions a plain ``open`` would give it (``mkstemp`` makes 0600, which would keep a shared
-    run folder's results from everyone but its owner)."""
-    final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f".{final.stem}.", suffix=final.suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, final)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def write_text(path: Path, text: str) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-
-
-def write_json(path: Path, data) -> None:
-    write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
 def _git_commit() -> str | None:
