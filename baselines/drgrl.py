@@ -40,7 +40,7 @@ On this benchmark's training loop (``harness/train.py``):
   slots its links' cells fall into (a mean centre of several cells follows its pose). No slot is
   labelled "robot" or "object": both are slots of the same kind, as DR-GRL's representation is
   object-centric throughout.
-- Cell identity (REFERENCES.md hazard 1): which grid cell holds an object changes as it moves,
+- Cell identity (docs/references.md hazard 1): which grid cell holds an object changes as it moves,
   and so does the rank of its z^pres; a latent that took the K most present cells in raster
   or z^pres order would swap slots between frames. Here a slot is an appearance class, fixed
   once DRM is frozen, so the puck's slot stays the puck's slot wherever it goes, and averaging
@@ -67,16 +67,16 @@ On this benchmark's training loop (``harness/train.py``):
   has no canvas for a recombined background, and the slots are already valid latents.
 
 Diagnostics (``diagnose``, on the same held-out random-exploration images as REPlan's:
-``studies.diagnose.collect_labelled``, seed 12345; the labels are for evaluation only):
+``rlcore.probes.collect_labelled``, ``DIAGNOSE_SEED``; the labels are for evaluation only):
 
 - ``reconstruction_mse``; ``foreground_iou``: the present cells' mask (> 0.5) against the robot
   and the goal objects together (everything that moves, which is what the cells must explain
   here); ``robot_coverage``: the fraction of the robot's pixels under a present cell;
 - ``robot_iou`` is not reported: without a robot branch there is no robot mask;
 - with objects: ``object_position_error_m`` / ``object_position_spread_m`` (the shared linear
-  probe, ``studies.diagnose.object_position_scores``, from every slot's centre); the object slot(s)
+  probe, ``rlcore.probes.object_position_scores``, from every slot's centre); the object slot(s)
   are the ``n_objects`` slots whose centres fall on the objects most often on the even
-  episodes, and on the odd ones ``object_cell_hit_rate`` (``studies.diagnose.cell_hit_rate``) and
+  episodes, and on the odd ones ``object_cell_hit_rate`` (``rlcore.probes.cell_hit_rate``) and
   ``object_iou`` (those slots' cells' mask against the objects) measure them, ``object_slot``
   names the (first) slot;
 - Fig. 5 sweeps (``rlcore/consistency.py``): Spearman's rho of latent (slot centres) against
@@ -95,7 +95,7 @@ import torch
 import torch.nn.functional as F
 
 from replan.drm import DRM, decomposition_health, train_drm
-from rlcore.consistency import distance_rank_correlation, embed_2d, object_sweep, robot_sweep
+from rlcore import consistency
 from rlcore.conv import images_to_tensor
 from rlcore.errors import ConfigError
 from rlcore.method import EnvSpec, Method, PursuesTheGoal, freeze
@@ -314,9 +314,9 @@ class DRGRL(PursuesTheGoal, Method):
 
     def _consistency(self, env, seed: int, n: int, figures) -> dict[str, float]:
         """Fig. 5 on the slot centres: the object sweep (when the task has objects) and the robot sweep."""
-        sweeps = {"robot (slot centres)": robot_sweep(env, seed, n)}
+        sweeps = {"robot (slot centres)": consistency.robot_sweep(env, seed, n)}
         if self.spec.n_objects:
-            sweeps = {"object (slot centres)": object_sweep(env, seed, n), **sweeps}
+            sweeps = {"object (slot centres)": consistency.object_sweep(env, seed, n), **sweeps}
         scores, embeddings = {}, {}
         for name, (sweep_images, xy) in sweeps.items():
             key = name.split()[0]
@@ -325,8 +325,8 @@ class DRGRL(PursuesTheGoal, Method):
                 scores[f"{key}_distance_spearman"] = float("nan")  # t-SNE of identical points crashes sklearn
                 embeddings[name] = (np.zeros((len(centres), 2)), xy, float("nan"))
                 continue
-            scores[f"{key}_distance_spearman"] = distance_rank_correlation(centres, xy)
-            embeddings[name] = (embed_2d(centres, seed), xy, scores[f"{key}_distance_spearman"])
+            scores[f"{key}_distance_spearman"] = consistency.distance_rank_correlation(centres, xy)
+            embeddings[name] = (consistency.embed_2d(centres, seed), xy, scores[f"{key}_distance_spearman"])
         consistency_embeddings(embeddings, figures / "drm_consistency.png")
         return scores
 

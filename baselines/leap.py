@@ -6,10 +6,11 @@ says are reachable one after the other, and hands them to a goal-conditioned pol
 On this benchmark's training loop (``harness/train.py``):
 
 - Representation: the beta-VAE of ``rlcore/vae.py``, trained on the random-exploration images
-  and then frozen, with the shared functions of RIG (``baselines.rig.fit_vae``, ``vae_health``,
-  ``vae_diagnostics``); a state or goal image is its posterior mean mu(s). LEAP's latent is 16
-  wide (REFERENCES.md): ``build_config`` gives ``--method leap`` ``vae.latent_dim = 16``
-  (``config.VAE_LATENT_DIMS``; RIG keeps 4), and ``vae: {latent_dim: ...}`` still overrides it.
+  and then frozen, shared with RIG (``rlcore.vae.VAERepresentation``, which trains with
+  ``fit_vae`` and scores with ``vae_health``; ``rlcore.vae_diagnostics.vae_diagnostics``); a
+  state or goal image is its posterior mean mu(s). LEAP's latent is 16 wide (docs/references.md): ``build_config`` gives
+  ``--method leap`` ``vae.latent_dim = 16`` (the ``vae_latent_dim`` trait of its
+  ``@register_method``; RIG keeps 4), and ``vae: {latent_dim: ...}`` still overrides it.
 - Distance: a vector-valued TDM (``rlcore/tdm.py``, the run's ``config.tdm``; max_tau 25 per
   100 steps, LEAP's pusher) trained on the replay buffer's relabelled batches.
 - Planning (Sec. 4 of the paper): CEM over the N subgoal latents (``LEAPPlanner``, REPlan's
@@ -21,7 +22,7 @@ On this benchmark's training loop (``harness/train.py``):
   tau = t_n - 1 for segments of t_n = T / (N + 1) steps (clipped to the TDM's max_tau), lambda =
   ``prior_weight`` = 0.1. The cost minimised is -J: the worst segment of the chain, plus the
   prior's pull towards latents the VAE can decode into realistic images. CEM samples 1000 plans,
-  keeps 50 elites, runs 15 iterations (REFERENCES.md), and is warm-started from the previous plan.
+  keeps 50 elites, runs 15 iterations (docs/references.md), and is warm-started from the previous plan.
   Subgoals are reprojected, decoded into an image and encoded again (``VAE.reproject``).
 - Acting: at the start of each segment the remaining subgoals are replanned from the current
   latent (the first plan has N subgoals, the next N - 1 warm-started from the last N - 1 of the

@@ -32,11 +32,12 @@ Choices where the paper is silent, or where this benchmark departs from the refe
 - the VAE is trained once, before RL, and never fine-tuned online (the ``Method`` contract: the
   latents in the replay buffer never go stale);
 - diagnostics (``diagnose``): on the same held-out random-exploration images as REPlan's
-  (``studies.diagnose.collect_labelled``, seed 12345): the reconstruction error, a linear probe
-  from the latent to the objects' planar positions (next to the probe that ignores the image),
-  and a figure of reconstructions and decoded prior samples (``vae_reconstruction.png``); the
-  functions ``fit_vae``, ``vae_health`` and ``vae_diagnostics`` are shared with the other VAE
-  methods (REPlan w/o DRM in ``replan/ablations.py``).
+  (``rlcore.probes.collect_labelled``, ``DIAGNOSE_SEED``): the reconstruction error, a linear
+  probe from the latent to the objects' planar positions (next to the probe that ignores the
+  image), and a figure of reconstructions and decoded prior samples (``vae_reconstruction.png``);
+  ``fit_vae``, ``vae_health`` and ``VAERepresentation`` (``rlcore/vae.py``) and
+  ``vae_diagnostics`` (``rlcore/vae_diagnostics.py``) are shared with the other VAE methods
+  (LEAP, RIS, REPlan w/o DRM in ``replan/ablations.py``).
 """
 
 from __future__ import annotations

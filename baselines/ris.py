@@ -25,11 +25,11 @@ alone, conditioned on the goal. Three learners share one batch per update (Sec. 
   the KL estimated with one reparameterised sample u ~ pi(. | s, g) as log pi(u | s, g) -
   log(pi_prior(u | s, g) + eps) (the tanh Jacobian is the same on both sides and cancels).
   K = 10, alpha = 0.1, lambda = 0.1, eps = 1e-4, Adam at 1e-3 (Q), 1e-4 (pi), 1e-4 (pi_H),
-  batch 256 (REFERENCES.md); gamma 0.99 and Polyak averaging (0.005, every update) of the critic
+  batch 256 (docs/references.md); gamma 0.99 and Polyak averaging (0.005, every update) of the critic
   and the actor from the released code.
 
 On this benchmark (``harness/train.py``): the representation is RIG's frozen beta-VAE
-(``rlcore/vae.py`` and RIG's shared ``fit_vae`` / ``vae_health`` / ``vae_diagnostics``), so
+(``rlcore.vae.VAERepresentation`` and ``rlcore.vae_diagnostics``, shared with RIG), so
 states, goals and subgoals are posterior means mu(s); relabelling is the shared
 ``rlcore.her.HERReplayBuffer`` with the run's ``config.her`` and RIG's generated goals from the
 VAE prior N(0, I); the reward is RIG's latent distance r = -||z_{t+1} - z_g||_2. The released
@@ -39,7 +39,8 @@ Choices where the paper or its code is silent, or where this benchmark departs f
 
 - the encoder: RIS trains its image encoder end to end with the critic (with random-shift
   augmentation); here it is the VAE of RIG, trained before RL and frozen, so the baselines differ
-  in what they do with one representation (the issue's choice), and the replay buffer holds latents;
+  in what they do with one representation (the benchmark's choice), and the replay buffer holds
+  latents;
 - the reward: RIS's -1 per step until the state-space distance falls under a threshold (with a
   terminal flag) needs the simulator's state; the dense latent distance needs nothing but the
   latents, is never terminal (time limits truncate), and keeps every V <= 0, so |V| is still a

@@ -202,7 +202,7 @@ def cmd_experts(args) -> int:
                              "mean_final_distance_m": mean_distance})
     stamp = datetime.date.today().isoformat()
     header = (f"Scripted experts, {args.episodes} seeded episodes (seeds {seeds[0]}-{seeds[-1]}) per task and "
-              f"simulator; generated {stamp} on {platform.machine()} ({os.cpu_count()} cores) by "
+              f"simulator, on {platform.machine()} ({os.cpu_count()} cores), by "
               f"`replan-bench experts --episodes {args.episodes}` "
               f"(pybullet {version('pybullet')}, sapien {version('sapien')}, mani-skill {version('mani-skill')}).")
     from studies.tables import markdown_table

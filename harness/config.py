@@ -63,15 +63,15 @@ class RunSettings:
     # elsewhere and DRM can tell it from the background; "task" keeps the task's start region
     exploration_object_starts: str = "start_or_goal"
     # with "start_or_goal", the probability that an object starts in its goal region. At 0.5 a
-    # seed's coin flips can start most episodes at the task's start (pusher_1 seeds 1 and 2: 23
-    # and 21 of 40), where random actions often leave the puck, and the images' per-pixel median,
-    # DRM's first background, may then hold the puck (benchmarks/puck_in_median.py). 0.75 did not
-    # make discovery reliable (README "Training REPlan", 2026-12-20), so 0.5 stays the default
+    # seed's coin flips can start most episodes at the task's start, where random actions often
+    # leave the puck, and the images' per-pixel median, DRM's first background, may then hold the
+    # puck; a higher probability does not make DRM's discovery reliable either (that is left to
+    # the draw: replan/drm.py), so the default is the even split
     exploration_goal_start_probability: float = GOAL_START_PROBABILITY
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
-    # states; "none" is the paper's raw latent, whose robot part outweighs the object's ~7x
+    # states; "none" is the paper's raw latent, whose robot part outweighs the object's many times
     latent_scaling: str = "parts"
     # a run folder whose trained DRM this run's DRM starts from, then trains on this run's images
     # (harness/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch

@@ -6,9 +6,10 @@ that run's ``checkpoint.pt`` (typically the same task in the other simulator), t
 the budget's DRM steps on this run's images as usual. Still no masks or labels: the source DRM saw
 only its own run's exploration images.
 
-Why it exists (README, "Training REPlan"): on SAPIEN's images DRM's object cells never turn on
-from a fresh start at the ``quick`` budget, whereas a DRM trained on PyBullet's images and then
-trained on SAPIEN's keeps its cells on the puck. Which parts start where (choices):
+Why it exists: from a fresh start, whether DRM's object cells find the object is left to the
+draw, and on SAPIEN's images they may never turn on (``replan/drm.py``), whereas a DRM trained on
+PyBullet's images and then trained on SAPIEN's keeps its cells on the puck. Which parts start
+where (choices):
 
 - every weight and the step count come from the source, so the warm-ups and annealing schedules
   (``pres_warmup_steps``, ``object_kl_warmup_steps``, ...) are already over;

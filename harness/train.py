@@ -11,7 +11,7 @@
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
 
-Collection is vectorised from the start (issue 6): ``num_envs`` copies of the task
+Collection is vectorised from the start: ``num_envs`` copies of the task
 (``sims.make_vector``: worker processes on a CPU, one batched ManiSkill GPU simulation for SAPIEN
 on a GPU) and every method acts on a batch. A run killed at any point resumes from its last
 checkpoint with ``--resume`` and loses at most one epoch (or one representation chunk). The evaluation goal set depends only on the task
@@ -139,7 +139,7 @@ def _restore_rng(rng: np.random.Generator, state: dict) -> None:
     torch.set_rng_state(state["torch"])
 
 
-def _experiment(config: RunConfig) -> RunConfig:
+def experiment_identity(config: RunConfig) -> RunConfig:
     """What makes two configs the same experiment: everything but the post-training diagnostics' sizes."""
     return dataclasses.replace(config, budget=dataclasses.replace(config.budget, diagnose_episodes=0, diagnose_grid=0))
 
@@ -152,7 +152,7 @@ def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunCon
         saved = config_from_dict(yaml.safe_load((folder.path / CONFIG).read_text()))
         if not resume:
             raise RunError(f"{folder.path} already holds a run; pass --resume to continue it or choose another --out")
-        if _experiment(saved) != _experiment(config):
+        if experiment_identity(saved) != experiment_identity(config):
             raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one); "
                            "resume with the same options, or choose another --out")
         return saved

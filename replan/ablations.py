@@ -24,7 +24,7 @@ Choices where the paper is silent:
   latent (8 + 2 per object); ``vae: {latent_dim: 10}`` gives push the same width. Its reward is
   REPlan's L1 distance (Eq. 12), not RIG's L2, and its generated goals are seen latents (REPlan's
   pool), not prior samples: only the encoder changes. Its diagnostics are RIG's
-  (``baselines.rig.vae_diagnostics``: nothing DRM-specific) plus REM's pair accuracy on fresh
+  (``rlcore.vae_diagnostics.vae_diagnostics``: nothing DRM-specific) plus REM's pair accuracy on fresh
   episodes of the trained policy, as REPlan's;
 - w/o REM&CM: the TDM trains for ``tdm.updates_per_epoch`` steps per epoch (default: the
   budget's ``policy_updates_per_epoch``; the TDM is an actor-critic like the policy, where REM

@@ -14,11 +14,11 @@
 - Latent scaling (``RunConfig.latent_scaling``, a choice the paper does not discuss): with
   ``"parts"`` (default) the state latent is multiplied, once DRM is frozen, by one constant per
   part, z^{ro,m} and each object's z^{obj,where}, so that each part's mean L1 distance between
-  random exploration states is 1. Measured on the quick budget (``replan-bench diagnose``'s
-  reward_l1_* and the run's drm/latent_scale_*), the raw latent's robot part was 5-20x its object
-  part: the policy was paid mostly for keeping the arm at the goal image's pose and barely for
-  moving the puck. One scalar per part keeps
-  distances within a part in the same order (Fig. 5's rank correlations do not change). When DRM
+  random exploration states is 1. In the raw latent the robot part's distances are many times
+  the object part's (``replan-bench diagnose`` reports both as reward_l1_*, and a run logs its
+  drm/latent_scale_*), so the policy would be paid mostly for keeping the arm at the goal image's
+  pose and barely for moving the puck. One scalar per part keeps distances within a part in the
+  same order (Fig. 5's rank correlations do not change). When DRM
   found no object, the object part (cells that are off) keeps multiplier 1: scaling it to unit
   distance would turn noise into half the reward.
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
@@ -59,8 +59,9 @@ REM_EPISODES = 50
 PROJECTION_SAMPLE = 4_096
 ENCODE_BATCH = 64
 APPEARANCE_SAMPLE = 800  # exploration images whose cells are clustered by appearance
-# below this fraction of the exploration images' pixels the robot branch has taken no arm (its mask
-# covers 6-17 % of them in the quick runs where DRM found the arm: drm/robot_fraction)
+# below this fraction of the exploration images' pixels the robot branch has taken no arm: a
+# robot mask that found the arm covers several percent of them (a run logs it as
+# drm/robot_fraction), so this floor is far below any real arm
 ROBOT_MASK_FLOOR = 0.005
 
 

@@ -26,33 +26,34 @@ Choices where the paper is silent (each a field of DRMConfig):
 - z^where: scale = sigmoid(z_scale) of the image, centre = cell centre + tanh(z_shift) cells;
 - the known failure (the background swallows the objects, or no cell turns on) is guarded by
   giving the background no room to draw moving things and by warm-ups that let the glimpses learn
-  before they must pay for themselves (each a DRMConfig field; measured on ``push``, 64 px):
+  before they must pay for themselves (each a DRMConfig field):
   * the background is a learned full-resolution static image (``bg_static``, started at the
     per-pixel median of the training images: the table and obstacles under a fixed camera) plus
-    a 2-D latent decoded at 4x4 (``bg_decode_px``): it cannot follow the robot or the puck. The
-    stock SPACE-style 16x16 background absorbed the robot (robot IoU 0.06). ``bg_static_learned``
-    False keeps the static image at the median (it then cannot learn a puck that rarely moves);
-  * the scale head starts at the scale prior (otherwise its KL, ~6,000 nats, swamps the first
-    steps and z^what collapses);
+    a 2-D latent decoded at 4x4 (``bg_decode_px``): it cannot follow the robot or the puck. A
+    stock SPACE-style 16x16 background has room to draw the robot, and absorbs it.
+    ``bg_static_learned`` False keeps the static image at the median (it then cannot learn a
+    puck that rarely moves);
+  * the scale head starts at the scale prior (otherwise its KL swamps the first steps and z^what
+    collapses);
   * for ``alpha_warmup_steps`` every glimpse is opaque over its box and for
     ``pres_warmup_steps`` every cell is present, so glimpses learn to draw what they see; the
     object branch's KL weight rises 0 -> 1 over ``object_kl_warmup_steps``; without these no cell
-    ever turned on. The foreground learns at 1e-3 (SPACE: 1e-5 over 100k+ steps, too slow here);
+    turns on. The foreground learns at 1e-3 (SPACE: 1e-5 over 100k+ steps, too slow for the
+    budgets here);
   * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE;
   * ``where_warmup_steps`` (0, off, by default; ours, not SPACE's): before that step every box is
     held at its cell's centre and the prior's scale in training, so z^where's posterior waits at
-    its prior instead of drifting (without it the logged where-KL was 325 and 539 nats at step 250
-    in two probes, with it 0.0-7.9: ``benchmarks/results/drm_discovery_probe/``);
+    its prior instead of drifting while the glimpses learn what to draw;
   * ``restarts`` (0, off, by default; ours): whether a glimpse finds the object from a fresh start
-    is left to the draw (``pusher_1`` in SAPIEN at sigma 0.07 with the where warm-up: found by 2 of
-    3 probe seeds, not by the third nor by a run's own draw), so :func:`train_drm` checks at
-    ``restart_check_step`` whether DRM has found an object, by the test that says "DRM found no
-    object" after training (:meth:`DRM.fit_object_appearance`: a cluster of present cells away
-    from the robot mask, on 64 training images; cells on the arm alone do not count), and starts a
-    DRM that has not again from a fresh draw, at most ``restarts`` times; the run gives the new
-    DRM the whole budget of steps;
+    is left to the draw, so :func:`train_drm` checks at ``restart_check_step`` whether DRM has
+    found an object, by the test that says "DRM found no object" after training
+    (:meth:`DRM.fit_object_appearance`: a cluster of present cells away from the robot mask, on
+    64 training images; cells on the arm alone do not count), and starts a DRM that has not
+    again from a fresh draw, at most ``restarts`` times; the run gives the new DRM the whole
+    budget of steps;
   * :func:`decomposition_health` reports the foreground fractions and cells on, and
-    ``studies/diagnose.py`` scores the masks against ground truth;
+    ``replan/diagnostics.py`` (run by ``replan-bench diagnose``) scores the masks against ground
+    truth;
 - 64x64 by default (4 x 4 cells of 16 px, 16 px glimpses); 128x128 doubles both;
 - ``robot_branch = False`` (DR-GRL, ``baselines/drgrl.py``) builds no robot branch at all: Eq. 1
   keeps two components, m^obj = alpha^fg and m^bg = 1 - m^obj, the robot's KL and L_inter are 0,
@@ -64,34 +65,14 @@ robot parts the robot mask misses (the dark links), so the most present cell is 
 object; the cells' z^what are clustered and clusters of present cells away from the robot mask
 are the objects. ``state_latent`` takes the object-like cells first.
 
-Status, measured with ``replan-bench diagnose`` on the quick budget's runs (3,000 steps of batch
-16; numbers per run in ``benchmarks/results/replan_quick_*/diagnose.json`` and the README): see
-the README's "Training REPlan" table. On ``push`` (PyBullet) every target is met in the latest run
-(robot IoU 0.72, object IoU 0.91, z^where position error 0.011 m against 0.126 m for a probe that
-ignores the image, the chosen cell on the puck in 95 % of frames against 54 % for the most present
-one; an earlier run, at commit 1b60c74 with the same DRM settings and seed: 0.67 / 0.69 / 0.019 m). On ``push`` in SAPIEN and
-on ``pusher_1`` no cell turned on. Keeping the static background at its median start (not
-learned) did not change that on ``push`` in SAPIEN (tried on the quick budget: 0 cells on).
-With ``exploration_object_starts: start_or_goal`` DRM finds the puck in ``pusher_1`` in PyBullet
-but not in SAPIEN, where z^what's KL falls to 0-2.3 nats within 500 steps, also with ``sigma``
-0.1, with longer warm-ups or with larger boxes (one setting each; ``benchmarks/drm_discovery_probe.py``,
-README "Training REPlan"), and also with the static background frozen at its median (the
-background does not draw the puck there: the puck is left unexplained) or an 8 x 8 grid. In the
-warm-ups the 4 x 4 grid's boxes cover 0-5 % of the puck's pixels in both simulators, so whether
-a glimpse learns the puck before the cells must pay for themselves is left to chance; what keeps
-PyBullet's glimpse code alive in the warm-up is the part of the arm its robot branch misses
-(40-59 % of the arm's pixels, against 9-11 % in SAPIEN). SAPIEN's loss itself does reward the
-puck: a DRM that found it in PyBullet keeps its cells on it through 500 steps on SAPIEN's images
-alone (0.96 cells on, 98 % of the puck's pixels), where a present cell costs ~12 nats of
-z^what + z^where KL per image and explaining the puck gains ~74
-(``benchmarks/results/drm_discovery_probe/``): what fails in SAPIEN is finding the puck from a
-fresh start. It is found from scratch on ``push`` in SAPIEN with ``sigma`` 0.1 and
-``where_warmup_steps`` 400 (2026-12-19, quick budget, seeds 0-2: robot IoU 0.88 / 0.86 / 0.87,
-object IoU 0.84 / 0.72 / 0.50, position error 0.015 / 0.015 / 0.022 m; README "Training REPlan"),
-and on ``pusher_1`` in SAPIEN with ``sigma`` 0.07, the where warm-up and ``restarts`` (seed 0,
-on its second draw: robot IoU 0.88, object IoU 0.93), but not on seeds 1 and 2 (none of three
-draws each), and in PyBullet that sigma gives cells on the arm; the defaults stay those measured
-across the README's runs (README "Training REPlan", 2026-12-19 evening).
+Why discovery depends on the draw: in the warm-ups the 4 x 4 grid's boxes cover only a small
+part of a small object such as the puck, so whether a glimpse learns the object before the cells
+must pay for themselves is left to chance, and what keeps the glimpse code alive in the warm-up
+may instead be a part of the arm the robot branch misses. Once a cell is on the object, the loss
+keeps it there (explaining the object gains more than a present cell's z^what + z^where KL
+costs): what can fail is finding the object from a fresh start, which is what ``restarts`` and
+``where_warmup_steps`` address. The defaults are the settings used across the benchmark's runs;
+how DRM's decomposition scores per task and simulator is in ``docs/results.md``.
 """
 
 from __future__ import annotations
@@ -137,7 +118,7 @@ class DRMConfig:
     pres_warmup_steps: int = 400  # every cell present (z_pres = 1) so glimpses learn what to draw
     # boxes held at their cell's centre and the prior's scale in training before this step (0: off;
     # not in SPACE or the paper): the glimpses cannot leave what they draw badly, and z^where's
-    # posterior waits at its prior, so a cell need not pay ~20 nats of where-KL before it is useful
+    # posterior waits at its prior, so a cell need not pay where-KL before it is useful
     where_warmup_steps: int = 0
     # restart DRM from a fresh draw when it has found no object at restart_check_step (no
     # appearance cluster of present cells away from the robot: fit_object_appearance), at most
@@ -477,7 +458,7 @@ class DRM(nn.Module):
         (:meth:`fit_object_appearance`), the most present first; before the prototypes are fitted,
         or when a frame has too few object-like cells, the most present of the others fill in.
 
-        Choice (REFERENCES.md hazard 1, object-cell identity): the chosen cells are ordered by
+        Choice (docs/references.md hazard 1, object-cell identity): the chosen cells are ordered by
         their place in the grid's raster order, not tracked, so with several objects two can swap
         slots when they cross a row; with one object (the pushers) there is nothing to swap.
         """

@@ -6,7 +6,7 @@ The plan z_sg1..z_sgN is scored by the episodic reachability of Eq. 8,
 
 and CEM minimises Eq. 9, L = -||R->||_2 (for a scalar sum this is maximising the sum).
 
-Choices where the paper is silent (REFERENCES.md, hazard 4), each a field of PlannerConfig:
+Choices where the paper is silent (docs/references.md, hazard 4), each a field of PlannerConfig:
 - candidates are sampled around the current mean and then **projected onto the data manifold**
   (``project``: REPlan snaps each subgoal to its nearest latent among states seen in the replay
   buffer, so subgoals stay valid; None leaves them free);

@@ -15,11 +15,11 @@ Choices where the paper is silent:
 - the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
 - batches are balanced: half positives, half negatives.
 
-Measured (``benchmarks/rem_ceiling.py``, README "Training REPlan"): on fresh episodes of a trained
-``quick`` policy, a REM trained on DRM's latents scores within 0.021 of the same REM trained on
-the simulator's true state, and reaches 0.86 on ``pusher_1``; on ``push``'s 100-step episodes even
-the true state's REM scores 0.76 (from 256 episodes) under these time-based labels. A run's own
-REM, trained on its last ``REM_EPISODES`` (agent.py) episodes, scores 0.76-0.78 on ``pusher_1``.
+REM's accuracy is bounded by these time-based labels as well as by the latent: a pair far apart
+in time is labelled unreachable even where the policy lingered or came back, so the two states
+are alike, and so even a REM trained on the simulator's true state is far from perfect, most of
+all on short episodes. ``docs/results.md`` compares REM on DRM's latents with REM on the true
+state.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ states the agent has seen, i.e. goals on the representation's data manifold; RIG
 Rewards are recomputed at sampling time by ``reward_fn(achieved_next, goal)`` (for REPlan
 -||z - z_g||_1, Eq. 12 read as a cost) **plus the intrinsic bonus stored with the transition**:
 the curiosity bonus depends on the episodic memory at collection time and cannot be recomputed
-at relabel time (REFERENCES.md, hazard 3).
+at relabel time (docs/references.md, hazard 3).
 
 Episodes are added whole, one per environment, so collection from N environments at once
 appends N episodes. Storage is a ring over episodes.

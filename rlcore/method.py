@@ -12,7 +12,8 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
    transition; zero for methods without one).
 3. ``train_epoch(buffer, trajectories, rng)`` after each epoch's episodes.
 4. ``diagnose`` once training is done: the method's own measurements and figures (REPlan's DRM
-   against ground truth, REM, subgoals: ``studies/diagnose.py``), saved as diagnose.json.
+   against ground truth, REM, subgoals: ``replan/diagnostics.py``), saved as diagnose.json
+   (``replan-bench diagnose``, ``studies/diagnose.py``, reruns them on a finished run).
 
 ``state_dict`` / ``load_state_dict`` make a run resumable; ``latent_reward`` is the reward the
 replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's generated goals.

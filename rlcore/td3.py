@@ -3,7 +3,7 @@
 Actor pi(s, g) and twin critics Q1, Q2(s, g, a) are MLPs on the concatenation of the state
 representation and the goal (both vectors: DRM latents for REPlan, privileged state for sanity
 checks). Laid out like sfujim's TD3.py: every hyperparameter is a named field of
-:class:`TD3Config` with the reference default (REFERENCES.md, "TD3 + HER").
+:class:`TD3Config` with the reference default (docs/references.md, "TD3 + HER").
 
 Choices where the paper is silent:
 - time-limit ends are never terminal: the TD target always bootstraps (REPlan's tasks truncate);

@@ -33,7 +33,7 @@ Choices where the sources are silent, or that differ from them (each a ``TDMConf
   (running mean / std, ``rlcore.td3.RunningNormalizer``); tau is drawn uniformly from
   {0, ..., max_tau} for every sampled transition, independently of the goal (the paper's
   "tau relabelling");
-- ``max_tau``: 25 in LEAP's pusher (100-step episodes, REFERENCES.md), so by default it scales
+- ``max_tau``: 25 in LEAP's pusher (100-step episodes, docs/references.md), so by default it scales
   with the task horizon as 25 * T / 100 (= T / 4, the segment length of a 3-subgoal plan);
 - the distance the CEM planner needs in [0, 1] (``reachability``, the signature of
   ``REM.reachability``) is exp(V(z_from, z_to, tau) / scale): 1 where the TDM predicts the goal

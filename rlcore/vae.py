@@ -1,4 +1,4 @@
-"""A convolutional beta-VAE on camera images: the representation of RIG (and, later, LEAP).
+"""A convolutional beta-VAE on camera images: the representation of RIG, LEAP, RIS and REPlan w/o DRM.
 
 Kingma & Welling (2014) with the beta-weighted KL of Higgins et al. (2017), as RIG (Nair et al.
 2018, Sec. 4) trains it on random-exploration images and then uses it three ways: the encoder
@@ -11,7 +11,7 @@ prior p(z) = N(0, I) is where imagined goals come from. The loss of an image s i
 one reparameterised sample of z per image, the log-likelihood summed over pixels and channels,
 the KL summed over latent dimensions, both averaged over the batch.
 
-The networks are DRM's building blocks (``replan/drm.py``), so every method's representation has
+The networks are DRM's building blocks (``rlcore/conv.py``), so every method's representation has
 the same convolutional capacity: ``VectorEncoder`` (stride-2 4x4 convolutions down to 4x4, a
 linear head to mu and a softplus sigma) and ``Decoder`` (a linear map to 4x4, then
 nearest-upsample + 3x3 convolution per octave) emitting Bernoulli logits.

@@ -16,7 +16,7 @@ from rlcore.vae import VAE
 
 def vae_diagnostics(vae: VAE, n_objects: int, envs, config, figures) -> dict[str, float]:
     """The measurements of a VAE representation after training (RIG's ``diagnose``), on the same
-    held-out random-exploration images as REPlan's (``studies.diagnose.collect_labelled``, seed
+    held-out random-exploration images as REPlan's (``rlcore.probes.collect_labelled``, seed
     ``DIAGNOSE_SEED``): the reconstruction error, a linear probe from the posterior mean to the
     objects' planar positions (next to the probe that ignores the image), and
     ``vae_reconstruction.png``. Nothing here needs DRM."""

@@ -15,8 +15,8 @@ def check_simulator(sim: str, role: str = "simulator") -> str:
     return sim
 
 
-def check_sim_backend(sim_backend: str, choices: tuple[str, ...] = SIM_BACKEND_CHOICES) -> str:
+def check_sim_backend(sim_backend: str, choices: tuple[str, ...] = SIM_BACKEND_CHOICES, role: str = "sim_backend") -> str:
     """``sim_backend`` if it is one of ``choices``, else a ValueError naming them."""
     if sim_backend not in choices:
-        raise ValueError(f"unknown sim_backend {sim_backend!r}; choose one of {', '.join(choices)}")
+        raise ValueError(f"unknown {role} {sim_backend!r}; choose one of {', '.join(choices)}")
     return sim_backend

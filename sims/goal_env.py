@@ -8,11 +8,10 @@
   (> 0 opens). The target is clipped to ``robot.workspace``, kept within
   ``MAX_TARGET_LEAD_STEPS * max_step`` of the measured end effector in the plane, and turned into joint
   targets by the simulator-agnostic IK (``sims/kinematics.py``), so both backends get identical
-  commands. The lead limit is an anti-windup: an arm held by a wall used to let its target run on
-  (35 cm ahead after a few steps of pushing), and when it slipped free the stiff joint drives
-  threw it across the table and launched the puck off it (SAPIEN, ``pusher_1``). In free motion
-  the end effector lags its target by under one step (measured: 1.7 cm at most), so the limit
-  never acts there.
+  commands. The lead limit is an anti-windup: without it an arm held by a wall lets its target
+  run on, and when it slips free the stiff joint drives throw it across the table and can launch
+  the puck off it (SAPIEN, ``pusher_1``). In free motion the end effector lags its target by
+  under one step, so the limit never acts there.
 - ``compute_reward`` is sparse (0 on success, -1 otherwise), vectorised over leading axes.
   Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
   goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.

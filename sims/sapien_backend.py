@@ -61,9 +61,9 @@ def _agent_class(variant: str) -> str:
                 "ee_link_name": EE_LINK,
                 "urdf_config": dict(),
                 "keyframes": dict(),
-                # Stiff drives, light damping: ManiSkill's defaults (1e3 / 1e2) lag ~13 mm behind a
-                # target moving at max_step per step, where Bullet's position motors track to ~1 mm;
-                # 1e5 / 1e3 tracks to ~0.4 mm (measured on `reach` with random actions).
+                # Stiff drives, light damping: ManiSkill's defaults (1e3 / 1e2) lag well behind a
+                # target moving at max_step per step, where Bullet's position motors track it to
+                # about a millimetre; 1e5 / 1e3 tracks at least as closely as Bullet does.
                 "arm_stiffness": ARM_STIFFNESS,
                 "arm_damping": ARM_DAMPING,
                 "arm_force_limit": ARM_FORCE_LIMIT_N,
@@ -242,7 +242,7 @@ class SapienScenes:
         sim_backend: str = "physx_cpu",
         num_envs: int = 1,
     ):
-        check_sim_backend(sim_backend, SAPIEN_SIM_BACKENDS)
+        check_sim_backend(sim_backend, SAPIEN_SIM_BACKENDS, role="SAPIEN sim_backend")
         if sim_backend == "physx_cuda" and not torch.cuda.is_available():
             raise ValueError("sim_backend='physx_cuda' needs a CUDA GPU and none is visible to torch; "
                              "use sim_backend='physx_cpu' (one environment per process)")

@@ -346,7 +346,7 @@ def _friendly(err: dict) -> str:
     if kind == "missing":
         return "required key is missing"
     if kind == "extra_forbidden":
-        return "unknown key (check its spelling against tasks/README section of the README)"
+        return "unknown key (check its spelling against the README's 'Adding a task' section)"
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
     got = err.get("input")

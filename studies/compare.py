@@ -8,7 +8,7 @@ its last checkpoint. Beside each final distance the table puts the goals' start 
 policy that never moves the object ends with: recorded at the evaluation's resets, or for older
 runs found from the goal seeds without a simulator, ``sims.goal_env.start_distances``) and how
 many goals ended at least ``CLOSER_M`` closer than they started. Runs go one after another
-here; ``replan-bench sweep`` (issue 6) spreads a grid over processes or a Ray cluster.
+here; ``replan-bench sweep`` (``studies/sweep.py``) spreads a grid over processes or a Ray cluster.
 """
 
 from __future__ import annotations

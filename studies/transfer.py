@@ -13,7 +13,7 @@ each state copied into the other and rendered there) gives the two shifts one at
     aligned     B        B        the same, every latent passed through the alignment map first
 
 Rendering shift, on the same states rendered by both simulators (``collect_labelled_pairs``: the
-frames ``studies.diagnose.collect_labelled`` takes, same seed, actions and frames, so the in-sim
+frames ``rlcore.probes.collect_labelled`` takes, same seed, actions and frames, so the in-sim
 column is measured on exactly the frames of the run's diagnose.json): DRM's robot / object mask
 IoU, the object position read from the latent by a linear probe refitted on these images and by
 the probe fitted on the training simulator's images, the reconstruction error, and the distance
@@ -32,7 +32,7 @@ a linear map with bias from B's latents to A's is fitted by least squares per pa
 parts, a VAE's, is one part), and the policy is evaluated in B end to end with the map applied to
 every encoded latent (``AlignedMethod``: observations and goal images alike).
 
-Choices where the issue and the paper are silent:
+Choices where the paper is silent:
 
 - the K paired states: the end effector at a uniformly random point of the workspace (at the
   task's end-effector height) and every goal object at rest at a uniformly random free point (not
@@ -45,8 +45,8 @@ Choices where the issue and the paper are silent:
   it is the change in the reward the policy was trained on; its parts (REPlan) with L1;
 - REM's pairs are drawn with the same seed for the in-sim and the re-rendered trajectories (the
   same pairs, so the two accuracies differ only by the images);
-- the policy is also evaluated under the rendering shift alone (the issue asks for its success
-  under the physics shift and both); the hybrid environments are the simulators' own
+- the policy is also evaluated under the rendering shift alone (beside the physics shift and
+  both); the hybrid environments are the simulators' own
   ``render_sim`` mode, so nothing here is simulator code;
 - the representation rows use the budget's ``diagnose_episodes`` held-out episodes (16 under
   ``quick``), the policy rows the budget's ``eval_goals`` (10 under ``quick``);
@@ -167,7 +167,7 @@ def render_pair(env) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = None) -> tuple[dict, dict]:
-    """``studies.diagnose.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
+    """``rlcore.probes.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
     each rendered by both simulators: (the physics simulator's data, the other's). Both share the
     object positions and episode numbers; only the images and masks differ."""
     base = env.unwrapped
@@ -520,7 +520,7 @@ def measure_transfer(run: TrainedRun, eval_sim: str, pairs: int = PAIRS, episode
 # -- figures ----------------------------------------------------------------------------------------
 def pair_figure(method, own: np.ndarray, other: np.ndarray, train_sim: str, eval_sim: str, path: Path) -> None:
     """The same states as each simulator renders them, side by side, each with the method's own
-    picture of them: DRM's decomposition (``studies.figures.drm_decomposition``), a VAE's
+    picture of them: DRM's decomposition (``replan.diagnostics.drm_decomposition``), a VAE's
     reconstructions (``rlcore.vae_diagnostics.vae_figure``), or the images alone."""
     import tempfile
 

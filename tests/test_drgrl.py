@@ -170,7 +170,7 @@ def test_default_drm_is_unchanged_by_the_robot_branch_option():
 
 # --- the latent: appearance slots of object cells -----------------------------------------------
 def _cells(centres, present, whats):
-    """A frame's cells as DRM._cells gives them: pres logits (1,N), z^where (1,N,4), z^what (1,N,Z)."""
+    """A frame's cells as DRM.cell_latents gives them: pres logits (1,N), z^where (1,N,4), z^what (1,N,Z)."""
     centres = torch.as_tensor(centres, dtype=torch.float32)
     where = torch.cat([torch.full_like(centres, 0.2), centres], dim=-1)[None]
     logit = torch.as_tensor([4.0 if p else -4.0 for p in present])[None]
@@ -234,7 +234,7 @@ def test_encode_reads_only_the_object_cells(monkeypatch):
         what[:, 0] = 5.0
         return logit, where, what
 
-    monkeypatch.setattr(method.drm, "_cells", cells)
+    monkeypatch.setattr(method.drm, "cell_latents", cells)
     images = squares(2, seed=0)
     z = method.encode(images)
     np.testing.assert_array_equal(z[0], z[1])  # different images, same cells: nothing else enters
@@ -258,7 +258,7 @@ def test_slot_prototypes_are_fitted_on_present_cells_largest_first(monkeypatch):
         what[:, 3] -= 5.0
         return logit, torch.zeros(B, n, 4), what
 
-    monkeypatch.setattr(method.drm, "_cells", cells)
+    monkeypatch.setattr(method.drm, "cell_latents", cells)
     metrics = method.fit_slots(squares(10, seed=1))
     assert metrics == {"drgrl/slots_from_present": 1.0, "drgrl/present_cells_per_image": 4.0}
     np.testing.assert_allclose(method.prototypes[0].numpy(), 5.0, atol=0.1)  # the larger class first

@@ -278,12 +278,12 @@ def test_a_drm_state_from_before_restarts_existed_loads_with_none_made():
     assert int(drm.restarts) == 0
 
 
-def test_the_shipped_drm_overrides_file_sets_the_fields_the_readme_measured():
+def test_the_shipped_drm_overrides_file_sets_the_fields_the_results_measured():
     from pathlib import Path
 
     from harness.config import build_config, load_overrides
 
-    path = Path(__file__).parents[1] / "benchmarks" / "configs" / "drm_sigma010_where_warmup.yaml"
+    path = Path(__file__).parents[1] / "experiments" / "configs" / "drm_sigma010_where_warmup.yaml"
     drm = build_config("replan", "push", "sapien", 0, "quick", overrides=load_overrides(path)).drm
     assert (drm.sigma, drm.where_warmup_steps) == (0.1, 400)
     assert build_config("replan", "push", "sapien", 0, "quick").drm.where_warmup_steps == 0, "the default is off"

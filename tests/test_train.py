@@ -281,13 +281,13 @@ def test_diagnostic_sizes_are_not_part_of_the_experiment():
     """A run folder stays resumable when only the post-training diagnostics' sizes change."""
     import dataclasses
 
-    from harness.train import _experiment
+    from harness.train import experiment_identity
 
     config = build_config("replan", "push", "pybullet", 0, "quick")
     measured_more = dataclasses.replace(config, budget=dataclasses.replace(config.budget, diagnose_episodes=32))
     trained_longer = dataclasses.replace(config, budget=dataclasses.replace(config.budget, epochs=151))
-    assert _experiment(measured_more) == _experiment(config)
-    assert _experiment(trained_longer) != _experiment(config)
+    assert experiment_identity(measured_more) == experiment_identity(config)
+    assert experiment_identity(trained_longer) != experiment_identity(config)
 
 
 @pytest.mark.slow
