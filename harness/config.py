@@ -27,6 +27,7 @@ import yaml
 from harness.budgets import BUDGETS, LONG_TASKS, Budget
 from harness.methods import METHODS, SECTIONS, drm_methods, method_info
 from rlcore.errors import ConfigError
+from rlcore.exploration import RANDOM_ACTION_SCHEMES
 from rlcore.her import HERConfig
 from rlcore.td3 import TD3Config
 from rlcore.tdm import TDMConfig
@@ -56,7 +57,12 @@ class RunSettings:
     # process where torch sees a CUDA GPU, else one CPU environment per worker process
     sim_backend: str = "auto"
     budget: Budget = BUDGETS["smoke"]
-    random_action_p: float = 0.2  # epsilon-random exploration after the warm-up, as in HER
+    # random actions after the warm-up (rlcore/exploration.py): "epsilon" replaces each action
+    # with probability random_action_p, as HER does; "sticky" starts, with that probability at each
+    # step, a random action held for a uniform number of steps in random_action_hold
+    random_action_scheme: str = "epsilon"
+    random_action_p: float = 0.2
+    random_action_hold: tuple[int, int] = (5, 14)
     # where objects start in the random-exploration episodes that train the representation (the
     # paper does not say): "start_or_goal" moves each object, half the time, to a free point of its
     # goal region (sims/sampling.py), so a puck that always starts in one spot (pusher_1) is seen
@@ -193,6 +199,14 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         raise ConfigError(f"drm.restart_check_step ({config.drm.restart_check_step}) is past the {config.budget.name} "
                           f"budget's {config.budget.representation_steps} DRM steps, so drm.restarts would never "
                           "apply: set drm.restart_check_step to at most budget.representation_steps")
+    if config.random_action_scheme not in RANDOM_ACTION_SCHEMES:
+        raise ConfigError(f"random_action_scheme must be one of {', '.join(RANDOM_ACTION_SCHEMES)}, "
+                          f"got {config.random_action_scheme!r}")
+    if not 0.0 <= config.random_action_p <= 1.0:
+        raise ConfigError(f"random_action_p must be between 0 and 1, got {config.random_action_p!r}")
+    low_high = config.random_action_hold
+    if len(low_high) != 2 or not 1 <= low_high[0] <= low_high[1]:
+        raise ConfigError(f"random_action_hold takes [low, high] steps with 1 <= low <= high, got {list(low_high)}")
     if config.sim_backend not in SIM_BACKEND_CHOICES:
         raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKEND_CHOICES)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:

@@ -54,6 +54,7 @@ from sims.tasks import resolve_task
 
 REPRESENTATION_CHUNK = 250
 EVAL_SEED_BASE = 1_000_000
+MOVED_M = 0.01  # an object moved in an episode when it went this far (metres, planar)
 
 
 class RunError(ValueError):
@@ -225,7 +226,7 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
         bar = tqdm(total=epochs, initial=state["epoch"], desc="RL epochs", unit="epoch", disable=not progress)
         while state["epoch"] < epochs:
             epoch = state["epoch"] + 1
-            row = _train_one_epoch(envs, method, buffer, config, horizon, epoch, rng)
+            row = _train_one_epoch(envs, method, buffer, config, scene, epoch, rng)
             state["env_steps"] += row["episodes"] * horizon
             if epoch % budget.eval_every == 0 or epoch == epochs:
                 video = str(folder.path / "eval.mp4") if epoch == epochs else None
@@ -246,6 +247,9 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
     result.update({"method": config.method, "task": config.task, "sim": config.sim, "seed": config.seed,
                    "budget": budget.name, "env_steps": state["env_steps"], "epochs": state["epoch"],
                    "wall_s": time.monotonic() - started, "representation": state.get("representation", {})})
+    moved = [r["train/moved_object_share"] for r in folder.metrics() if "train/moved_object_share" in r]
+    if moved:  # over all the run's exploring episodes, the warm-up's random ones included
+        result["moved_object_share"] = float(np.mean(moved))
     write_json(folder.path / EVAL, result)
     learning_curve(folder.metrics(), folder.figures / "learning_curve.png",
                    f"{config.method} on {config.task} ({config.sim})")
@@ -327,14 +331,17 @@ def _fit_representation(method, images, state, budget, rng, checkpoint_now, prog
     bar.close()
 
 
-def _train_one_epoch(envs, method, buffer, config: RunConfig, horizon: int, epoch: int, rng) -> dict:
+def _train_one_epoch(envs, method, buffer, config: RunConfig, scene, epoch: int, rng) -> dict:
+    horizon = scene.horizon
     budget, n = config.budget, config.num_envs
     random_actions = epoch <= budget.random_epochs
     collected: list[Episodes] = []
     for _ in range(0, budget.episodes_per_epoch, n):
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, size=n)]
         ep = run_episodes(envs, method, seeds, horizon, explore=True, random_actions=random_actions,
-                          random_action_p=config.random_action_p, rng=rng)
+                          random_action_p=config.random_action_p, rng=rng,
+                          random_action_scheme=config.random_action_scheme,
+                          random_action_hold=config.random_action_hold)
         for i in range(n):
             buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
         collected.append(ep)
@@ -346,4 +353,19 @@ def _train_one_epoch(envs, method, buffer, config: RunConfig, horizon: int, epoc
         "train/success_rate": float(np.mean(np.concatenate([e.success for e in collected]))),
         "train/final_distance": float(np.mean(np.concatenate([e.final_distance for e in collected]))),
         "train/bonus_mean": float(np.mean(np.concatenate([e.bonus for e in collected]))),
+        **moved_object_share(np.concatenate([e.achieved for e in collected]), scene),
     }
+
+
+def moved_object_share(achieved: np.ndarray, scene, threshold_m: float = MOVED_M) -> dict[str, float]:
+    """``train/moved_object_share``: the share of episodes (E, T+1, G achieved goals) in which some
+    goal object's planar position moved more than ``threshold_m`` from where the episode started,
+    at any step (none for tasks whose goal is the end effector). Read from the env's true
+    positions, for logging only: how often exploration moves what HER's relabelled goals are made of."""
+    d = scene.goal_dim_per_target
+    objects = [i for i, name in enumerate(scene.goal_targets) if name != "ee"]
+    if not objects:
+        return {}
+    xy = achieved.reshape(*achieved.shape[:2], -1, d)[:, :, objects, :2]
+    moved = np.linalg.norm(xy - xy[:, :1], axis=-1).max(axis=(1, 2)) > threshold_m
+    return {"train/moved_object_share": float(moved.mean())}

@@ -109,7 +109,9 @@ def rem_scores(method, envs, config, seed: int, episodes: int) -> tuple[dict[str
     rollouts, rng = policy_rollouts(method, envs, seed, episodes)
     heldout = method.rem.pair_scores(np.concatenate([r.latents for r in rollouts]), rng)
     exploring, rng = policy_rollouts(method, envs, seed + episodes, episodes, explore=True,
-                                     random_action_p=config.random_action_p)
+                                     random_action_p=config.random_action_p,
+                                     random_action_scheme=config.random_action_scheme,
+                                     random_action_hold=config.random_action_hold)
     scores = {"rem_accuracy_heldout": heldout["accuracy"], "rem_heldout_positive_rate": heldout["positive_rate"],
               "rem_accuracy_heldout_exploring": method.rem.accuracy(np.concatenate([r.latents for r in exploring]), rng)}
     return scores, rollouts

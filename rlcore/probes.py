@@ -89,7 +89,8 @@ def cell_hit_rate(centres: np.ndarray, object_masks: np.ndarray, tolerance_px: i
     return float(hits.all(axis=1).mean())
 
 
-def policy_rollouts(method, envs, seed: int, episodes: int, explore: bool = False, random_action_p: float = 0.0):
+def policy_rollouts(method, envs, seed: int, episodes: int, explore: bool = False, random_action_p: float = 0.0,
+                    random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)):
     """Fresh episodes of the trained policy on seeds the run never trained or evaluated on, the
     first one recorded; and the generator that drove them. Evaluation mode by default; with
     ``explore`` (and the run's ``random_action_p``) the policy acts as it did while training."""
@@ -97,5 +98,7 @@ def policy_rollouts(method, envs, seed: int, episodes: int, explore: bool = Fals
     horizon = envs.envs[0].unwrapped.scene.horizon
     with method.seeded_acting(seed):
         rollouts = [run_episodes(envs, method, [seed + e], horizon, explore=explore, random_actions=False,
-                                 random_action_p=random_action_p, rng=rng, record=e == 0) for e in range(episodes)]
+                                 random_action_p=random_action_p, rng=rng, record=e == 0,
+                                 random_action_scheme=random_action_scheme, random_action_hold=random_action_hold)
+                    for e in range(episodes)]
     return rollouts, rng

@@ -3,8 +3,9 @@ batch of episodes at a time, each step encoded by the method, acted on and store
 
 ``run_episodes`` is Algorithm 1's inner loop (lines 5-14): the method encodes each image, picks
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
-intrinsic bonus; with ``explore`` the run's epsilon-random actions replace a share of the
-policy's (HER's exploration), and ``random_actions`` replaces all of them (the warm-up epochs).
+intrinsic bonus; with ``explore`` the run's random actions replace a share of the policy's
+(``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
+``random_actions`` replaces all of them (the warm-up epochs).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcore.exploration import PolicyRandomActions
 from rlcore.method import Method
 
 
@@ -25,26 +27,30 @@ class Episodes:
     success: np.ndarray  # N (planar object-goal distance < radius at the last step)
     final_distance: np.ndarray  # N
     start_distance: np.ndarray  # N (the same distance right after reset)
+    achieved: np.ndarray  # N, T+1, G the env's achieved goals (true positions: for logging only, never learned from)
     frames: list | None = None  # camera | goal images of env 0, when recorded
 
 
 def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
-                 random_action_p: float, rng: np.random.Generator, record: bool = False) -> Episodes:
+                 random_action_p: float, rng: np.random.Generator, record: bool = False,
+                 random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)) -> Episodes:
     obs, reset_info = envs.reset(seed=seeds)
     goal_images = np.stack(envs.get_attr("goal_image"))
     z = method.encode(obs["observation"])
     method.start_episodes(z, method.encode(goal_images), explore)
-    latents, actions, goals, bonus = [z], [], [], []
+    latents, actions, goals, bonus, achieved = [z], [], [], [], [obs["achieved_goal"]]
+    randomise = PolicyRandomActions(random_action_scheme, random_action_p if explore else 0.0, len(seeds), rng,
+                                    random_action_hold)
     frames = [np.concatenate([obs["observation"][0], goal_images[0]], axis=1)] if record else None
     info = {}
     for t in range(horizon):
         action, goal = method.act(z, t, explore, rng)
         if random_actions:
             action = rng.uniform(-1, 1, size=action.shape).astype(np.float32)
-        elif explore and random_action_p > 0:
-            swap = rng.random(len(action)) < random_action_p
-            action[swap] = rng.uniform(-1, 1, size=action[swap].shape)
+        else:
+            action = randomise(action)
         obs, _, _, _, info = envs.step(action)
+        achieved.append(obs["achieved_goal"])
         z = method.encode(obs["observation"])
         bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
         latents.append(z)
@@ -56,5 +62,6 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
         latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
         bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),
         final_distance=np.asarray(info["object_goal_distance"], dtype=np.float64),
-        start_distance=np.asarray(reset_info["object_goal_distance"], dtype=np.float64), frames=frames,
+        start_distance=np.asarray(reset_info["object_goal_distance"], dtype=np.float64),
+        achieved=np.stack(achieved, 1).astype(np.float32), frames=frames,
     )

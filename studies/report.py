@@ -31,6 +31,7 @@ COLUMNS = [
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
+    ("moved obj.", "eval", "moved_object_share", "{:.0%}"),
     ("wall (min)", "eval", "wall_min", "{:.0f}"),
     ("held-out images", "diagnose", "heldout_images", "{}"),
     ("robot IoU", "diagnose", "robot_iou", "{:.2f}"),

@@ -7,6 +7,7 @@ import json
 import os
 import stat
 
+import numpy as np
 import pytest
 import yaml
 
@@ -18,6 +19,7 @@ from harness.run_folder import RunFolder
 from harness.train import RunError, evaluation_seeds, train
 from rlcore.atomic import write_json
 from sims.goal_env import start_distances
+from sims.tasks import load_task
 
 RUN_FILES = ("config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "representation.json", "eval.json",
              "eval.mp4",
@@ -53,6 +55,8 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     assert 0.0 <= result["success_rate"] <= 1.0 and result["final_distance"] > 0
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2]
+    assert all(0.0 <= r["train/moved_object_share"] <= 1.0 for r in rows)  # push's puck: logged every epoch
+    assert result["moved_object_share"] == pytest.approx(np.mean([r["train/moved_object_share"] for r in rows]))
     assert rows[-1]["env_steps"] == 2 * BUDGETS["smoke"].horizon
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["sim"] == sim and provenance["versions"]["torch"] and len(provenance["task_file_sha256"]) == 64
@@ -234,6 +238,9 @@ def test_paper_budget_follows_the_paper():
     ({"curiosity_enabled": 1}, "takes true or false"),
     ({"drm": {"restarts": -1}}, "drm.restarts must be >= 0"),
     ({"drm": {"restarts": 1, "restart_check_step": 21}}, "past the smoke budget's 20 DRM steps"),
+    ({"random_action_scheme": "ou"}, "random_action_scheme must be one of epsilon, sticky"),
+    ({"random_action_hold": [6, 3]}, "random_action_hold takes \\[low, high\\] steps"),
+    ({"random_action_p": 1.5}, "random_action_p must be between 0 and 1"),
 ])
 def test_bad_overrides_name_the_key(overrides, message):
     with pytest.raises(ConfigError, match=message):
@@ -315,3 +322,15 @@ def test_evaluation_is_reproducible_and_leaves_training_draws_alone():
     assert first["final_distances"] == second["final_distances"]
     assert first["start_distances"] == pytest.approx(start_distances(scene, evaluation_seeds(0, 2)), abs=1e-6)
     assert method.rng.bit_generator.state == before[0] and torch.equal(torch.random.get_rng_state(), before[1])
+
+
+def test_moved_object_share_counts_episodes_whose_object_went_more_than_a_centimetre():
+    from harness.train import moved_object_share
+
+    push = load_task("push")
+    achieved = np.zeros((4, 11, 2), np.float32)
+    achieved[1, 5:] = [0.02, 0.0]  # moved 2 cm and stayed
+    achieved[2, 3] = [0.0, 0.011]  # moved 1.1 cm and came back: it still moved
+    achieved[3, 1:] = [0.005, 0.005]  # 7 mm: not a move
+    assert moved_object_share(achieved, push) == {"train/moved_object_share": 0.5}
+    assert moved_object_share(achieved, load_task("reach")) == {}  # the end effector is no object
