@@ -28,6 +28,7 @@ from pathlib import Path
 from harness.budgets import BUDGETS
 from harness.run_folder import default_run_folder
 from rlcore.atomic import atomic_path
+from rlcore.method import REPRESENTATIONS
 from sims.choices import SIM_BACKEND_CHOICES, SIMULATORS, check_simulator
 
 EXIT_USAGE = 2
@@ -249,6 +250,22 @@ def _check_sims(sim_list):
             raise UserError(f"{exc} (or 'both')") from None
 
 
+def _overrides(args, load_overrides) -> dict | None:
+    """The run config overrides of ``--config`` and ``--representation`` (which wins)."""
+    overrides = load_overrides(args.config) if args.config else None
+    if getattr(args, "representation", None):
+        overrides = {**(overrides or {}), "representation": args.representation}
+    return overrides
+
+
+def _all_methods(args) -> list[str]:
+    """``--methods all``: every registered method, or those that learn from ``--representation``."""
+    from harness.methods import METHOD_INFO
+
+    return [name for name, info in METHOD_INFO.items()
+            if args.representation is None or args.representation in info.representations]
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -267,7 +284,7 @@ def cmd_train(args) -> int:
     from sims.tasks import load_task
 
     load_task(args.task)  # an unknown task or a malformed file fails here, before anything is written
-    overrides = load_overrides(args.config) if args.config else None
+    overrides = _overrides(args, load_overrides)
     if args.sim_backend:
         overrides = {**(overrides or {}), "sim_backend": args.sim_backend}
     config = build_config(args.method, args.task, args.sim, args.seed, args.budget, args.num_envs, overrides)
@@ -296,14 +313,14 @@ def cmd_diagnose(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from harness.config import METHODS, build_config, load_overrides
+    from harness.config import build_config, load_overrides
     from sims.tasks import load_task
     from studies.compare import CURVES, TABLE_CSV, TABLE_MD, run_all, write_comparison
 
     _check_sims([args.sim])
     load_task(args.task)
-    methods = list(METHODS) if args.methods == ["all"] else args.methods
-    overrides = load_overrides(args.config) if args.config else None
+    methods = _all_methods(args) if args.methods == ["all"] else args.methods
+    overrides = _overrides(args, load_overrides)
     for method in methods:  # every name and option checked before the first run starts
         build_config(method, args.task, args.sim, args.seeds[0], args.budget, args.num_envs, overrides)
     out = Path(args.out or f"runs/compare-{Path(args.task).stem}-{args.sim}-{args.budget}")
@@ -349,20 +366,20 @@ def cmd_sweep(args) -> int:
 
     from tqdm import tqdm
 
-    from harness.config import METHODS, build_config, load_overrides
+    from harness.config import build_config, load_overrides
     from sims.tasks import load_task
     from studies import sweep
 
     _check_sims(args.sims)
     for task in args.tasks:
         load_task(task)
-    methods = list(METHODS) if args.methods == ["all"] else args.methods
+    methods = _all_methods(args) if args.methods == ["all"] else args.methods
     methods, tasks, sims, seeds = (list(dict.fromkeys(names)) for names in (methods, args.tasks, args.sims, args.seeds))
     stems = [Path(task).stem for task in tasks]
     if len(set(stems)) < len(stems):
         raise UserError(f"two --tasks share a file name ({', '.join(tasks)}); each (task, sim) gets a folder "
                         "named after it: rename one")
-    overrides = load_overrides(args.config) if args.config else None
+    overrides = _overrides(args, load_overrides)
     for method in methods:  # every name and option checked before the first run starts
         for task in tasks:
             for sim in sims:
@@ -524,6 +541,9 @@ def _add_train_options(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1, help="environments collecting at once")
+    p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
+                   help="what the method learns from: images (the camera) or state (the true state vector; "
+                        "--method td3-her); default: the method's own")
     p.add_argument("--sim-backend", default=None, choices=list(SIM_BACKEND_CHOICES),
                    help="SAPIEN only: physx_cuda simulates all --num-envs in one process on a GPU; "
                         "physx_cpu one per worker process (default auto: physx_cuda where a GPU exists)")
@@ -594,6 +614,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1)
     p.add_argument("--out", default=None, help="folder of the runs (default runs/compare-<task>-<sim>-<budget>)")
+    p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
+                   help="what the method learns from: images (the camera) or state (the true state vector; "
+                        "--method td3-her); default: the method's own")
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--update-readme", default=None, metavar="README.md",
@@ -609,6 +632,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1)
+    p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
+                   help="what the method learns from: images (the camera) or state (the true state vector; "
+                        "--method td3-her); default: the method's own")
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
     p.add_argument("--out", default=None, help="folder of the grid (default runs/sweep-<budget>)")
     p.add_argument("--executor", default="local", choices=["local", "ray"],

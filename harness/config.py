@@ -25,10 +25,11 @@ from pathlib import Path
 import yaml
 
 from harness.budgets import BUDGETS, LONG_TASKS, Budget
-from harness.methods import METHODS, SECTIONS, drm_methods, method_info
+from harness.methods import METHOD_INFO, METHODS, SECTIONS, drm_methods, method_info
 from rlcore.errors import ConfigError
 from rlcore.exploration import RANDOM_ACTION_SCHEMES
 from rlcore.her import HERConfig
+from rlcore.method import REPRESENTATIONS
 from rlcore.td3 import TD3Config
 from rlcore.tdm import TDMConfig
 from rlcore.vae import VAEConfig
@@ -57,6 +58,10 @@ class RunSettings:
     # process where torch sees a CUDA GPU, else one CPU environment per worker process
     sim_backend: str = "auto"
     budget: Budget = BUDGETS["smoke"]
+    # what the method learns from (rlcore/method.py): "images" (the camera; the benchmark's task) or
+    # "state" (the privileged state vector, obs_mode="state": the upper bound that separates what
+    # planning gives from what representation learning gives); build_config sets the method's default
+    representation: str = "images"
     # random actions after the warm-up (rlcore/exploration.py): "epsilon" replaces each action
     # with probability random_action_p, as HER does; "sticky" starts, with that probability at each
     # step, a random action held for a uniform number of steps in random_action_hold
@@ -168,7 +173,10 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if num_envs < 1:
         raise ConfigError(f"--num-envs must be at least 1, got {num_envs}")
     config = RunConfig(method=method, task=task, sim=sim, seed=seed, num_envs=num_envs, budget=BUDGETS[budget],
-                       curiosity_enabled=info.curiosity)
+                       curiosity_enabled=info.curiosity, representation=info.representations[0])
+    if info.her is not None:  # before the overrides: a `her: {...}` override still wins
+        config = dataclasses.replace(config, her=dataclasses.replace(config.her, future_p=info.her[0],
+                                                                     generated_p=info.her[1]))
     if BUDGETS[budget].image_size != config.drm.image_size:
         config = dataclasses.replace(config, drm=dataclasses.replace(
             config.drm, image_size=BUDGETS[budget].image_size,
@@ -199,6 +207,13 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         raise ConfigError(f"drm.restart_check_step ({config.drm.restart_check_step}) is past the {config.budget.name} "
                           f"budget's {config.budget.representation_steps} DRM steps, so drm.restarts would never "
                           "apply: set drm.restart_check_step to at most budget.representation_steps")
+    if config.representation not in REPRESENTATIONS:
+        raise ConfigError(f"representation must be one of {', '.join(REPRESENTATIONS)}, got {config.representation!r}")
+    if config.representation not in info.representations:
+        able = [name for name, other in METHOD_INFO.items() if config.representation in other.representations]
+        raise ConfigError(f"{method} learns from {' or '.join(info.representations)} only, not from "
+                          f"{config.representation}; --representation {config.representation} runs "
+                          f"{', '.join(able) or 'no method'}")
     if config.random_action_scheme not in RANDOM_ACTION_SCHEMES:
         raise ConfigError(f"random_action_scheme must be one of {', '.join(RANDOM_ACTION_SCHEMES)}, "
                           f"got {config.random_action_scheme!r}")

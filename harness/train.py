@@ -21,6 +21,7 @@ and the seed (``evaluation_seeds``), so every method is compared on the same goa
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 
@@ -49,6 +50,7 @@ from rlcore.her import HERReplayBuffer
 from rlcore.method import EnvSpec, Method
 from rlcore.plots import learning_curve
 from rlcore.rollouts import Episodes, run_episodes
+from sims.goal_env import state_dim, state_goal_indices, task_reward
 from sims.sampling import GOAL_START_PROBABILITY
 from sims.tasks import resolve_task
 
@@ -75,15 +77,19 @@ def task_scene(config: RunConfig):
 
 
 def make_envs(config: RunConfig, scene) -> gym.vector.VectorEnv:
-    """The run's ``num_envs`` environments (``sims.make_vector``: worker processes, or SAPIEN's GPU batch)."""
-    return sims.make_vector(scene, config.sim, config.num_envs, obs_mode="rgb", image_size=config.budget.image_size,
+    """The run's ``num_envs`` environments (``sims.make_vector``: worker processes, or SAPIEN's GPU batch),
+    observing camera images or, with ``representation: state``, the true state."""
+    obs_mode = "rgb" if config.representation == "images" else "state"
+    return sims.make_vector(scene, config.sim, config.num_envs, obs_mode=obs_mode, image_size=config.budget.image_size,
                             sim_backend=config.sim_backend)
 
 
 def env_spec(scene, config: RunConfig) -> EnvSpec:
     n_objects = sum(1 for name in scene.goal_targets if name != "ee")
     return EnvSpec(image_size=config.budget.image_size, action_dim=scene.action_dim, horizon=scene.horizon,
-                   n_objects=n_objects)
+                   n_objects=n_objects, state_dim=state_dim(scene),
+                   goal_indices=tuple(int(i) for i in state_goal_indices(scene)),
+                   task_reward=functools.partial(task_reward, scene))
 
 
 def explore_images(envs, seeds: list[int], horizon: int, rng: np.random.Generator,
@@ -211,11 +217,15 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
 
     envs = make_envs(config, scene)
     try:
-        images = _exploration_images(folder, envs, config, horizon, rng, progress)
+        if method.learns_representation:
+            images = _exploration_images(folder, envs, config, horizon, rng, progress)
+        else:  # no exploration episodes and no representation steps (Algorithm 1, lines 1-3)
+            images = np.zeros((0, *envs.single_observation_space["observation"].shape), np.float32)
         if state["stage"] == "representation":
             if drm_source is not None and state["representation_step"] == 0:
                 warm_start(method.drm, drm_source, images, rng)
-            _fit_representation(method, images, state, budget, rng, checkpoint_now, progress)
+            if method.learns_representation:
+                _fit_representation(method, images, state, budget, rng, checkpoint_now, progress)
             metrics = method.finish_representation(images)
             state["stage"] = "epochs"
             state["representation"] = metrics

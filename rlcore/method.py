@@ -25,10 +25,13 @@ from __future__ import annotations
 
 import contextlib
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+REPRESENTATIONS = ("images", "state")  # what a method's observations are: camera images, or the true state
 
 
 @dataclass(frozen=True)
@@ -37,11 +40,20 @@ class EnvSpec:
     action_dim: int
     horizon: int
     n_objects: int  # objects that have a goal (0 for reach)
+    # with the true state as the observation (representation "state"): its length, where the goal
+    # coordinates sit in it (state[..., goal_indices] is the achieved goal), and the task's sparse
+    # reward (achieved_goal, desired_goal) -> 0 at the goal, -1 elsewhere
+    state_dim: int = 0
+    goal_indices: tuple[int, ...] = ()
+    task_reward: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
 
 class Method(ABC):
     name = "method"
     latent_dim: int
+    # False for a method that learns from the true state as it is: the loop then runs no
+    # exploration episodes and no representation steps before the RL epochs
+    learns_representation = True
 
     @abstractmethod
     def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:

@@ -15,7 +15,10 @@ The traits are what the harness and the studies must know of a method without im
 - ``curiosity``: False for the ablations without the curiosity module (``curiosity_enabled`` is
   false and cannot be set true);
 - ``robot_branch``: False for DR-GRL (``drm.robot_branch`` is false and cannot be set true);
-- ``vae_latent_dim``: the method's own default ``vae.latent_dim`` (None: ``VAEConfig``'s).
+- ``vae_latent_dim``: the method's own default ``vae.latent_dim`` (None: ``VAEConfig``'s);
+- ``representations``: what it can learn from (``rlcore.method.REPRESENTATIONS``), its default
+  first; a run with another is refused;
+- ``her``: its own default (future_p, generated_p) of HER's relabelling (None: the run config's).
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ class MethodInfo:
     curiosity: bool = True
     robot_branch: bool = True
     vae_latent_dim: int | None = None
+    representations: tuple[str, ...] = ("images",)
+    her: tuple[float, float] | None = None
 
 
 _METHODS: dict[str, MethodInfo] = {}

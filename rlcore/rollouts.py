@@ -35,13 +35,14 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
                  random_action_p: float, rng: np.random.Generator, record: bool = False,
                  random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)) -> Episodes:
     obs, reset_info = envs.reset(seed=seeds)
-    goal_images = np.stack(envs.get_attr("goal_image"))
+    goal_observations = np.stack(envs.get_attr("goal_observation"))  # the goal image, or the goal's state
     z = method.encode(obs["observation"])
-    method.start_episodes(z, method.encode(goal_images), explore)
+    method.start_episodes(z, method.encode(goal_observations), explore)
     latents, actions, goals, bonus, achieved = [z], [], [], [], [obs["achieved_goal"]]
     randomise = PolicyRandomActions(random_action_scheme, random_action_p if explore else 0.0, len(seeds), rng,
                                     random_action_hold)
-    frames = [np.concatenate([obs["observation"][0], goal_images[0]], axis=1)] if record else None
+    record = record and goal_observations.ndim == 4  # frames need camera images
+    frames = [np.concatenate([obs["observation"][0], goal_observations[0]], axis=1)] if record else None
     info = {}
     for t in range(horizon):
         action, goal = method.act(z, t, explore, rng)
@@ -57,7 +58,7 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
         actions.append(action)
         goals.append(goal)
         if record:
-            frames.append(np.concatenate([obs["observation"][0], goal_images[0]], axis=1))
+            frames.append(np.concatenate([obs["observation"][0], goal_observations[0]], axis=1))
     return Episodes(
         latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
         bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),

@@ -21,7 +21,12 @@
 - ``episode_for_reset`` / ``start_distances``: the episode a reset seed plays and its start
   object-goal distance, found without a simulator (result tables compare final distances with it).
 - The goal image is rendered at reset with the goal objects at their goals and the robot at its
-  start pose, before the episode's first state is set, so it never disturbs the episode.
+  start pose, before the episode's first state is set, so it never disturbs the episode; with
+  ``obs_mode="state"`` the same configuration's state vector is ``goal_state``.
+  ``goal_observation`` is whichever of the two the observations are.
+- ``state_goal_indices(scene)``: where the goal coordinates sit in the state vector
+  (``state[..., idx] == achieved_goal``); ``task_reward(scene, achieved, desired)`` is
+  ``compute_reward`` without an environment.
 - Evaluation-only extras: :meth:`render_segmentation`, :attr:`camera` (intrinsics/extrinsics),
   :meth:`get_state` / :meth:`set_state`, and privileged positions.
 - Hybrid mode (``render_sim``): physics in ``sim``, each rendered state copied into ``render_sim``.
@@ -64,6 +69,48 @@ def start_distances(scene: Scene, seeds) -> list[float]:
     """Each reset seed's object-goal distance at the episode's start (``sims.sampling.start_goal_distance``):
     what a policy that never moves the objects ends with."""
     return [start_goal_distance(scene, episode_for_reset(scene, int(seed))) for seed in seeds]
+
+
+def state_dim(scene: Scene) -> int:
+    """The length of the ``obs_mode="state"`` vector: end effector (3), finger opening (1), and each
+    movable object's position (3) and wxyz quaternion (4)."""
+    return 4 + 7 * len(scene.movable_objects)
+
+
+def state_goal_indices(scene: Scene) -> np.ndarray:
+    """The positions in the ``obs_mode="state"`` vector (end effector 0:3, finger opening 3, movable
+    object k at 4 + 7k: position then wxyz quaternion) of each goal target's goal coordinates, in
+    ``achieved_goal``'s order: ``state[..., state_goal_indices(scene)] == achieved_goal``."""
+    d = scene.goal_dim_per_target
+    movable = [o.name for o in scene.movable_objects]
+    indices = []
+    for target in scene.goal_targets:
+        first = 0 if target == "ee" else 4 + 7 * movable.index(target)
+        indices.extend(range(first, first + d))
+    return np.asarray(indices, dtype=np.int64)
+
+
+def goal_distances(scene: Scene, achieved_goal, desired_goal) -> tuple[np.ndarray, np.ndarray]:
+    """Each goal target's planar distance and height difference (metres), over leading axes."""
+    d = scene.goal_dim_per_target
+    a = np.asarray(achieved_goal, dtype=np.float64)
+    g = np.asarray(desired_goal, dtype=np.float64)
+    a = a.reshape(*a.shape[:-1], -1, d)
+    g = g.reshape(*g.shape[:-1], -1, d)
+    planar = np.linalg.norm(a[..., :2] - g[..., :2], axis=-1)
+    height = np.abs(a[..., 2] - g[..., 2]) if d == 3 else np.zeros_like(planar)
+    return planar, height
+
+
+def goal_reached(scene: Scene, achieved_goal, desired_goal) -> np.ndarray:
+    """Every goal target within ``success_radius`` in the plane (and ``z_tolerance`` in height)."""
+    planar, height = goal_distances(scene, achieved_goal, desired_goal)
+    return np.all((planar < scene.goal.success_radius) & (height < scene.goal.z_tolerance), axis=-1)
+
+
+def task_reward(scene: Scene, achieved_goal, desired_goal) -> np.ndarray:
+    """The sparse task reward: 0 when every target is at its goal, -1 otherwise (vectorised)."""
+    return goal_reached(scene, achieved_goal, desired_goal).astype(np.float32) - 1.0
 
 
 def make_backend(sim: str, scene: Scene, image_size=None, robot_variant=None, **kwargs) -> Backend:
@@ -123,8 +170,7 @@ class ReplanGoalEnv(gym.Env):
         if obs_mode == "rgb":
             observation = spaces.Box(0, 255, shape=(cam.height, cam.width, 3), dtype=np.uint8)
         else:
-            n = 4 + 7 * len(scene.movable_objects)
-            observation = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+            observation = spaces.Box(-np.inf, np.inf, shape=(state_dim(scene),), dtype=np.float32)
         self.observation_space = spaces.Dict(
             {
                 "observation": observation,
@@ -134,6 +180,7 @@ class ReplanGoalEnv(gym.Env):
         )
         self.episode: Episode | None = None
         self.goal_image: np.ndarray | None = None
+        self.goal_state: np.ndarray | None = None  # obs_mode="state": the goal configuration's state vector
         self._ee_target = np.zeros(3)
         self._gripper_open = scene.robot.gripper == "open"
         self._elapsed = 0
@@ -206,6 +253,7 @@ class ReplanGoalEnv(gym.Env):
         self._gripper_open = self.scene.robot.gripper == "open"
         # goal image first: objects at their goals, robot at its start (or goal) pose
         self._set_all(self._state_for(self.episode, at_goal=True))
+        self.goal_state = self.state_vector() if self.obs_mode == "state" else None
 
     def _take_goal_image(self) -> None:
         self.goal_image = self.renderer.render_rgb()
@@ -288,24 +336,12 @@ class ReplanGoalEnv(gym.Env):
             rows.append(pos[:d])
         return np.concatenate(rows).astype(np.float32)
 
-    def _distances(self, achieved_goal, desired_goal):
-        d = self.scene.goal_dim_per_target
-        a = np.asarray(achieved_goal, dtype=np.float64)
-        g = np.asarray(desired_goal, dtype=np.float64)
-        a = a.reshape(*a.shape[:-1], -1, d)
-        g = g.reshape(*g.shape[:-1], -1, d)
-        planar = np.linalg.norm(a[..., :2] - g[..., :2], axis=-1)
-        height = np.abs(a[..., 2] - g[..., 2]) if d == 3 else np.zeros_like(planar)
-        return planar, height
-
     def goal_reached(self, achieved_goal, desired_goal) -> np.ndarray:
-        planar, height = self._distances(achieved_goal, desired_goal)
-        ok = (planar < self.scene.goal.success_radius) & (height < self.scene.goal.z_tolerance)
-        return np.all(ok, axis=-1)
+        return goal_reached(self.scene, achieved_goal, desired_goal)
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         """Sparse goal reward: 0 when every target is at its goal, -1 otherwise (vectorised)."""
-        return self.goal_reached(achieved_goal, desired_goal).astype(np.float32) - 1.0
+        return task_reward(self.scene, achieved_goal, desired_goal)
 
     def compute_terminated(self, achieved_goal, desired_goal, info):
         return np.zeros(np.asarray(achieved_goal).shape[:-1], dtype=bool)
@@ -314,7 +350,7 @@ class ReplanGoalEnv(gym.Env):
         return np.full(np.asarray(achieved_goal).shape[:-1], self._elapsed >= self.scene.horizon)
 
     def _info(self, obs) -> dict:
-        planar, _ = self._distances(obs["achieved_goal"], obs["desired_goal"])
+        planar, _ = goal_distances(self.scene, obs["achieved_goal"], obs["desired_goal"])
         return {
             "is_success": bool(self.goal_reached(obs["achieved_goal"], obs["desired_goal"])),
             "object_goal_distance": float(np.max(planar)),
@@ -322,6 +358,11 @@ class ReplanGoalEnv(gym.Env):
         }
 
     # -- observations ---------------------------------------------------------------------------
+    @property
+    def goal_observation(self) -> np.ndarray:
+        """The goal configuration as the observations show it: ``goal_image``, or ``goal_state``."""
+        return self.goal_image if self.obs_mode == "rgb" else self.goal_state
+
     def _observation(self) -> dict:
         if self.obs_mode == "rgb":
             observation = self.render_rgb()

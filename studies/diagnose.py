@@ -44,5 +44,6 @@ def diagnose_run(run: str, episodes: int | None = None, grid: int | None = None)
                                  diagnose_grid=grid or config.budget.diagnose_grid)
     config = dataclasses.replace(config, budget=budget)
     folder = RunFolder(run)
-    images = np.load(folder.path / "exploration.npz")["images"]
+    exploration = folder.path / "exploration.npz"  # none for a method that learns no representation
+    images = np.load(exploration)["images"] if exploration.is_file() else np.zeros((0,), np.float32)
     return write_diagnostics(method, config, scene, folder, images)
