@@ -493,6 +493,10 @@ def cmd_transfer(args) -> int:
         sim_pairs = [(train_sim, eval_sim), *([(eval_sim, train_sim)] if args.both_directions else [])]
         planned = [(build_config(method, task, sim, args.seed, args.budget, args.num_envs, overrides), other)
                    for task in args.task for method in methods for sim, other in sim_pairs]  # all checked first
+        on_state = sorted({c.method for c, _ in planned if c.representation != "images"})
+        if on_state:
+            raise UserError(f"{', '.join(on_state)} learns from the true state, not from images: transfer measures "
+                            "image representations across renderers; choose image methods")
         directions = []
         for config, other in planned:
             folder = default_run_folder(config)

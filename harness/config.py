@@ -35,12 +35,16 @@ from rlcore.tdm import TDMConfig
 from rlcore.vae import VAEConfig
 from sims.choices import SIM_BACKEND_CHOICES
 from sims.sampling import GOAL_START_PROBABILITY, OBJECT_STARTS
+from sims.tasks import load_task
 
 __all__ = ["BUDGETS", "METHODS", "Budget", "ConfigError", "RunConfig", "build_config", "config_from_dict", "config_to_yaml",
            "load_overrides"]
 
 
 LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
+# the fields Budget.for_horizon derives, and the env-step field that sets each
+ENV_STEP_DERIVED = {"epochs": "budget.env_steps", "policy_updates_per_epoch": "budget.updates_per_env_step",
+                    "eval_every": "budget.eval_every_env_steps", "random_epochs": "budget.random_env_steps"}
 
 
 @dataclass(frozen=True)
@@ -194,6 +198,12 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         if "budget" in overrides:  # a budget override edits the chosen budget's fields
             overrides["budget"] = {"name": f"{budget}+overrides", **overrides["budget"]}
         config = _replace(config, overrides, "")
+        derived = sorted(set(overrides.get("budget", {})) & set(ENV_STEP_DERIVED))
+        if derived and config.budget.env_steps is not None:
+            raise ConfigError(f"budget.{derived[0]} follows from budget.env_steps in the {budget} budget; override "
+                              f"{ENV_STEP_DERIVED[derived[0]]} instead (or set budget.env_steps to null)")
+    if config.budget.env_steps is not None:  # epochs, updates, evaluations for this task's episode length
+        config = dataclasses.replace(config, budget=config.budget.for_horizon(load_task(task).horizon))
     if config.exploration_object_starts not in OBJECT_STARTS:
         raise ConfigError(f"exploration_object_starts must be one of {', '.join(OBJECT_STARTS)}, "
                           f"got {config.exploration_object_starts!r}")

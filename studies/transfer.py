@@ -147,8 +147,13 @@ class TrainedRun:
 
 
 def load_trained_run(folder: str | Path) -> TrainedRun:
-    """A run folder's config and trained method (``harness.train.load_trained``)."""
+    """A run folder's config and trained method (``harness.train.load_trained``); a run on the true
+    state is refused: the study measures what a representation learned from one renderer's images
+    keeps in the other's, and such a run has none."""
     config, scene, method = load_trained(str(folder))
+    if config.representation != "images":
+        raise RunError(f"{folder} learned from the {config.representation}, not from images: transfer measures "
+                       "image representations across renderers; give it a run of an image method")
     return TrainedRun(Path(folder), config, scene, method)
 
 

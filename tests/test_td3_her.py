@@ -86,3 +86,10 @@ def test_the_cli_refuses_a_representation_with_one_line_and_exit_2(capsys):
                  "--budget", "smoke"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dr-grl learns from images only" in err[0]
+
+
+def test_transfer_refuses_a_run_on_the_true_state_before_training(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["transfer", "--task", "push", "--methods", "td3-her", "--budget", "smoke"]) == 2
+    assert "td3-her learns from the true state, not from images" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists(), "refused before anything was trained"

@@ -334,3 +334,23 @@ def test_moved_object_share_counts_episodes_whose_object_went_more_than_a_centim
     achieved[3, 1:] = [0.005, 0.005]  # 7 mm: not a move
     assert moved_object_share(achieved, push) == {"train/moved_object_share": 0.5}
     assert moved_object_share(achieved, load_task("reach")) == {}  # the end effector is no object
+
+
+@pytest.mark.parametrize("budget, steps", [("quick", 200_000), ("long", 1_000_000)])
+@pytest.mark.parametrize("task", ["push", "pusher_1", "pick_place"])
+def test_quick_and_long_budgets_are_counted_in_environment_steps(budget, steps, task):
+    b = build_config("replan", task, "pybullet", 0, budget).budget
+    per_epoch = b.episodes_per_epoch * load_task(task).horizon
+    assert b.epochs * per_epoch == steps
+    assert b.policy_updates_per_epoch == pytest.approx(0.4 * per_epoch, abs=0.5)
+    assert b.eval_goals == 30 and b.eval_every * per_epoch == b.eval_every_env_steps
+    assert b.random_epochs * per_epoch >= b.random_env_steps
+
+
+def test_an_env_step_budget_is_overridden_by_its_env_steps_not_its_epochs():
+    config = build_config("td3-her", "push", "pybullet", 0, "quick", overrides={"budget": {"env_steps": 20_000}})
+    assert config.budget.epochs == 100 and config.budget.name == "quick+overrides"
+    with pytest.raises(ConfigError, match="budget.epochs follows from budget.env_steps in the quick budget"):
+        build_config("td3-her", "push", "pybullet", 0, "quick", overrides={"budget": {"epochs": 20}})
+    assert build_config("td3-her", "push", "pybullet", 0, "quick",
+                        overrides={"budget": {"env_steps": None, "epochs": 20}}).budget.epochs == 20
