@@ -1,8 +1,10 @@
 """The one Gymnasium GoalEnv over both simulators (Gymnasium-Robotics style).
 
 - ``observation_space = Dict(observation, achieved_goal, desired_goal)``; ``obs_mode="rgb"`` gives
-  the task camera image (uint8 HxWx3), ``obs_mode="state"`` a privileged float vector
-  (end-effector position, finger opening, each object's position and wxyz quaternion).
+  the task camera image (uint8 HxWx3), ``obs_mode="state"`` a privileged float vector, what a
+  controller needs and the input of the true-state upper bound (``state_dim``): end-effector
+  position, finger opening, each movable object's position and wxyz quaternion, then each one's
+  offset from the end effector and its linear velocity (m/s).
 - Actions in [-1, 1]: ``ee_delta_xy`` moves the end-effector target by ``action * max_step`` in
   the plane at ``ee_height``; ``ee_delta_xyz_gripper`` adds height and a gripper command
   (> 0 opens). The target is clipped to ``robot.workspace``, kept within
@@ -72,9 +74,10 @@ def start_distances(scene: Scene, seeds) -> list[float]:
 
 
 def state_dim(scene: Scene) -> int:
-    """The length of the ``obs_mode="state"`` vector: end effector (3), finger opening (1), and each
-    movable object's position (3) and wxyz quaternion (4)."""
-    return 4 + 7 * len(scene.movable_objects)
+    """The length of the ``obs_mode="state"`` vector: end effector (3), finger opening (1), each
+    movable object's position (3) and wxyz quaternion (4), then each one's offset from the end
+    effector (3) and linear velocity (3)."""
+    return 4 + 13 * len(scene.movable_objects)
 
 
 def state_goal_indices(scene: Scene) -> np.ndarray:
@@ -375,10 +378,15 @@ class ReplanGoalEnv(gym.Env):
         }
 
     def state_vector(self) -> np.ndarray:
+        """The ``obs_mode="state"`` observation (``state_dim``): the poses first, so the layout of
+        ``state_goal_indices`` holds, then the offsets and velocities a controller reads."""
         state = self.physics.get_state()
-        parts = [self.physics.ee_position(), [state.qpos[7] + state.qpos[8]]]
-        for obj in self.scene.movable_objects:
-            parts.append(state.objects[obj.name][:7])
+        ee = self.physics.ee_position()
+        parts = [ee, [state.qpos[7] + state.qpos[8]]]
+        movable = [state.objects[obj.name] for obj in self.scene.movable_objects]
+        parts += [body[:7] for body in movable]
+        for body in movable:
+            parts += [body[:3] - ee, body[7:10]]
         return np.concatenate(parts).astype(np.float32)
 
     def _sync_renderer(self) -> None:

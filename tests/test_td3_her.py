@@ -93,3 +93,25 @@ def test_transfer_refuses_a_run_on_the_true_state_before_training(tmp_path, caps
     assert main(["transfer", "--task", "push", "--methods", "td3-her", "--budget", "smoke"]) == 2
     assert "td3-her learns from the true state, not from images" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists(), "refused before anything was trained"
+
+
+@pytest.mark.parametrize("sim", ["pybullet", "sapien"])
+def test_the_state_vector_holds_each_objects_offset_from_the_end_effector_and_its_velocity(sim):
+    from sims.experts import expert_for
+    from sims.goal_env import state_dim
+
+    env = sims.make("push", sim=sim, obs_mode="state")
+    try:
+        obs, _ = env.reset(seed=0)
+        base = env.unwrapped
+        assert obs["observation"].shape == (state_dim(base.scene),) == (4 + 13,)
+        np.testing.assert_allclose(obs["observation"][11:14], base.object_position("puck") - base.ee_position(),
+                                   atol=1e-6)
+        np.testing.assert_array_equal(obs["observation"][14:17], 0.0)  # at rest after a reset
+        expert, speeds = expert_for(env), []
+        for _ in range(40):
+            obs, *_ = env.step(expert(obs))
+            speeds.append(np.linalg.norm(obs["observation"][14:17]))
+        assert max(speeds) > 0.05, "the pushed puck's velocity shows in the state"
+    finally:
+        env.close()
