@@ -36,15 +36,17 @@ def squares(n: int, seed: int, size: int = 64) -> np.ndarray:
 
 
 class FakeEnvs:
-    """The vector-env surface ``run_episodes`` uses: images that change every step, one goal image,
-    and the GoalEnv's info (success and object-goal distance) from ``reset`` and ``step``."""
+    """The vector-env surface ``run_episodes`` uses: images that change every step, one goal image
+    (the goal observation of an image env), a puck that never moves (the achieved goal), and the
+    GoalEnv's info (success and object-goal distance) from ``reset`` and ``step``."""
 
     def __init__(self, n: int, horizon: int):
         self.n, self.horizon, self.t = n, horizon, 0
         self.frames = squares(horizon + 1, seed=2)
 
     def _obs(self):
-        return {"observation": np.repeat(self.frames[self.t][None], self.n, axis=0)}
+        return {"observation": np.repeat(self.frames[self.t][None], self.n, axis=0),
+                "achieved_goal": np.zeros((self.n, 2), np.float32)}
 
     def _info(self):
         return {"is_success": np.zeros(self.n, bool), "object_goal_distance": np.full(self.n, 0.1)}
@@ -54,7 +56,7 @@ class FakeEnvs:
         return self._obs(), self._info()
 
     def get_attr(self, name):
-        assert name == "goal_image"
+        assert name in ("goal_image", "goal_observation")
         return [squares(1, seed=3)[0]] * self.n
 
     def step(self, action):
