@@ -105,14 +105,16 @@ def test_report_needs_run_folders_with_an_evaluation(tmp_path, capsys):
 def test_report_shows_where_an_unfinished_run_stopped(tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.yaml").write_text(config_to_yaml(build_config("replan", "push", "pybullet", 0, "quick")))
+    config = build_config("replan", "push", "pybullet", 0, "quick")
+    (run / "config.yaml").write_text(config_to_yaml(config))
     rows = [{"epoch": 1, "env_steps": 200, "wall_s": 60.0},
             {"epoch": 2, "env_steps": 400, "wall_s": 120.0, "eval/success_rate": 0.5, "eval/final_distance": 0.04},
             {"epoch": 3, "env_steps": 600, "wall_s": 180.0}]
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert main(["report", str(run)]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1]
-    assert "quick, stopped at epoch 3/150 (evaluated at 2) | parts |" in row and "| 50% | 0.040 | 400 |" in row
+    assert f"quick, stopped at epoch 3/{config.epochs()} (evaluated at 2) | parts |" in row
+    assert "| 50% | 0.040 | 400 |" in row
 
 
 def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
@@ -142,7 +144,8 @@ def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
 def test_report_lists_a_run_stopped_before_its_first_evaluation_by_its_diagnostics(tmp_path, capsys):
     run = tmp_path / "stopped"
     run.mkdir()
-    (run / "config.yaml").write_text(config_to_yaml(build_config("replan", "pusher_1", "sapien", 1, "quick")))
+    config = build_config("replan", "pusher_1", "sapien", 1, "quick")
+    (run / "config.yaml").write_text(config_to_yaml(config))
     (run / "metrics.jsonl").write_text(json.dumps({"epoch": 11, "env_steps": 4400, "wall_s": 1500.0}) + "\n")
     assert main(["report", str(run)]) == 2  # nothing measured yet: said, not listed
     assert "no evaluation yet" in capsys.readouterr().err
@@ -152,7 +155,7 @@ def test_report_lists_a_run_stopped_before_its_first_evaluation_by_its_diagnosti
     table = capsys.readouterr().out.strip().splitlines()
     header = [c.strip() for c in next(line for line in table if line.startswith("| method")).split("|")]
     row = dict(zip(header, [c.strip() for c in table[-1].split("|")]))
-    assert row["budget"] == "quick, stopped at epoch 11/150 (not evaluated)"
+    assert row["budget"] == f"quick, stopped at epoch 11/{config.epochs()} (not evaluated)"
     assert (row["success"], row["robot IoU"], row["object IoU"], row["env steps"]) == ("-", "0.88", "0.00", "4,400")
     assert row["DRM restarts made"] == "2"
 
