@@ -70,9 +70,10 @@ from replan.planner import CEMPlanner, PlannerConfig
 from rlcore.errors import ConfigError
 from rlcore.method import EnvSpec, Method, PursuesSubgoals
 from rlcore.probes import DIAGNOSE_SEED, policy_rollouts
-from rlcore.registry import config_section, register_method
+from rlcore.registry import config_section, register_method, register_variant
 from rlcore.td3 import TD3
 from rlcore.tdm import TDM, max_tau_for
+from rlcore.true_state import TrueStateRepresentation
 from rlcore.vae import VAERepresentation
 from rlcore.vae_diagnostics import decoded_subgoals_figure, vae_diagnostics
 
@@ -144,7 +145,7 @@ class LEAPPlanner(CEMPlanner):
 class LEAP(VAERepresentation, PursuesSubgoals, Method):
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
-        self._init_vae(config, spec, seed)
+        self._init_representation(config, spec, seed)
         self.tdm = TDM(self.latent_dim, spec.action_dim, max_tau_for(spec.horizon, config.tdm), config.tdm)
         self.td3 = TD3(self.latent_dim, self.latent_dim, spec.action_dim, config.td3)
         self.n_subgoals = config.leap.n_subgoals
@@ -218,10 +219,24 @@ class LEAP(VAERepresentation, PursuesSubgoals, Method):
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {**self._vae_state(), "tdm": self.tdm.state_dict(), "td3": self.td3.state_dict()}
+        return {**self._representation_state(), "tdm": self.tdm.state_dict(), "td3": self.td3.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        self._load_vae_state(state)
+        self._load_representation_state(state)
         self.tdm.load_state_dict(state["tdm"])
         self.td3.load_state_dict(state["td3"])
         self.planning_tau = min(self.segment - 1, self.tdm.max_tau)
+
+
+@register_variant("leap", "state")
+class LEAPOnState(TrueStateRepresentation, LEAP):
+    """LEAP on the true state: the standardised positions of ``rlcore/true_state.py`` for the VAE's
+    latent, with the TDM, the CEM planner (the prior term included) and TD3 + HER unchanged.
+    There is no decoder to reproject through: subgoals stay as CEM returns them."""
+
+    def reproject(self, latents: np.ndarray) -> np.ndarray:
+        return np.asarray(latents, dtype=np.float32)
+
+    def diagnose(self, envs, config, images, figures):
+        """The VAE's measurements and decoded subgoals apply to images only; the evaluation is the measurement."""
+        return {}

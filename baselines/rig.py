@@ -60,7 +60,7 @@ if TYPE_CHECKING:  # the harness builds the config; a method only reads it
 class RIG(VAERepresentation, PursuesTheGoal, Method):
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
-        self._init_vae(config, spec, seed)
+        self._init_representation(config, spec, seed)
         self.td3 = TD3(self.latent_dim, self.latent_dim, spec.action_dim, config.td3)
         self._goal: np.ndarray | None = None
 
@@ -81,8 +81,8 @@ class RIG(VAERepresentation, PursuesTheGoal, Method):
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {**self._vae_state(), "td3": self.td3.state_dict()}
+        return {**self._representation_state(), "td3": self.td3.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        self._load_vae_state(state)
+        self._load_representation_state(state)
         self.td3.load_state_dict(state["td3"])

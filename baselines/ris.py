@@ -74,8 +74,9 @@ from torch.distributions import Laplace, Normal
 
 from rlcore.method import EnvSpec, Method
 from rlcore.probes import DIAGNOSE_SEED, policy_rollouts
-from rlcore.registry import config_section, register_method
+from rlcore.registry import config_section, register_method, register_variant
 from rlcore.td3 import mlp
+from rlcore.true_state import TrueStateRepresentation
 from rlcore.vae import VAERepresentation
 from rlcore.vae_diagnostics import decoded_subgoals_figure, vae_diagnostics
 
@@ -269,7 +270,7 @@ class RISAgent:
 class RIS(VAERepresentation, Method):
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
-        self._init_vae(config, spec, seed)
+        self._init_representation(config, spec, seed)
         self.agent = RISAgent(self.latent_dim, spec.action_dim, config.ris)
         self._goal: np.ndarray | None = None
 
@@ -315,8 +316,18 @@ class RIS(VAERepresentation, Method):
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {**self._vae_state(), "ris": self.agent.state_dict()}
+        return {**self._representation_state(), "ris": self.agent.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        self._load_vae_state(state)
+        self._load_representation_state(state)
         self.agent.load_state_dict(state["ris"])
+
+
+@register_variant("ris", "state")
+class RISOnState(TrueStateRepresentation, RIS):
+    """RIS on the true state: the standardised positions of ``rlcore/true_state.py`` for the VAE's
+    latent, with pi_H, the critic ensemble and the actor unchanged."""
+
+    def diagnose(self, envs, config, images, figures):
+        """The VAE's measurements and decoded subgoals apply to images only; the evaluation is the measurement."""
+        return {}

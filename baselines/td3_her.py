@@ -4,7 +4,8 @@ without planning (``--method td3-her``, ``--representation state``).
 The upper bound of the image methods and the reference point of the planning ones: what TD3 + HER
 (Fujimoto et al., 2018; Andrychowicz et al., 2017) reaches when the state it sees is the
 simulator's privileged state vector (``sims.goal_env.state_dim``: end effector, finger opening,
-each object's position and quaternion) and the reward is the task's own sparse one. Comparing
+each object's position and quaternion, then each object's offset from the end effector and its
+velocity) and the reward is the task's own sparse one. Comparing
 REPlan-on-state against it shows what planning gives; comparing the image methods against it,
 what representation learning costs.
 
@@ -42,6 +43,7 @@ if TYPE_CHECKING:  # the harness builds the config; a method only reads it
 @register_method("td3-her", representations=("state",), her=(0.8, 0.0))
 class TD3HER(Method):
     learns_representation = False
+    explores_first = False
 
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         if spec.task_reward is None or not spec.goal_indices:

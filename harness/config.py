@@ -68,9 +68,11 @@ class RunSettings:
     representation: str = "images"
     # random actions after the warm-up (rlcore/exploration.py): "epsilon" replaces each action
     # with probability random_action_p, as HER does; "sticky" starts, with that probability at each
-    # step, a random action held for a uniform number of steps in random_action_hold
-    random_action_scheme: str = "epsilon"
-    random_action_p: float = 0.2
+    # step, a random action held for a uniform number of steps in random_action_hold. The default,
+    # sticky at 0.06 for 5-14 steps (about a third of all actions), moves the puck in far more
+    # episodes than HER's epsilon 0.3 (docs/results.md, "Exploration that moves objects")
+    random_action_scheme: str = "sticky"
+    random_action_p: float = 0.06
     random_action_hold: tuple[int, int] = (5, 14)
     # where objects start in the random-exploration episodes that train the representation (the
     # paper does not say): "start_or_goal" moves each object, half the time, to a free point of its
@@ -242,6 +244,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if not info.robot_branch and config.drm.robot_branch:
         raise ConfigError(f"{method} has no robot branch: drm.robot_branch cannot be true "
                           "(use --method replan for DRM with its robot branch)")
+    if config.drm_init_from and config.representation != "images":
+        raise ConfigError(f"drm_init_from starts a DRM from images, and {method} on the {config.representation} "
+                          "trains none; drop drm_init_from or use --representation images")
     if config.drm_init_from and not info.trains_drm:
         raise ConfigError(f"drm_init_from starts a DRM, and {method} trains none; it applies to "
                           f"{', '.join(drm_methods())}")
@@ -258,5 +263,7 @@ def config_from_dict(data: dict) -> RunConfig:
     data = dict(data)
     data.setdefault("latent_scaling", "none")  # a run folder from before the option trained on the raw latent
     data.setdefault("exploration_object_starts", "task")  # ... and explored from the task's object starts
+    data.setdefault("random_action_scheme", "epsilon")  # ... and its random actions were HER's epsilon ones
+    data.setdefault("random_action_p", 0.2)
     budget = Budget(**data.pop("budget"))
     return dataclasses.replace(_replace(base, data, ""), budget=budget)

@@ -50,7 +50,7 @@ from rlcore.her import HERReplayBuffer
 from rlcore.method import EnvSpec, Method
 from rlcore.plots import learning_curve
 from rlcore.rollouts import Episodes, run_episodes
-from sims.goal_env import state_dim, state_goal_indices, task_reward
+from sims.goal_env import state_dim, state_goal_indices, state_latent_indices, task_reward
 from sims.sampling import GOAL_START_PROBABILITY
 from sims.tasks import resolve_task
 
@@ -89,6 +89,7 @@ def env_spec(scene, config: RunConfig) -> EnvSpec:
     return EnvSpec(image_size=config.budget.image_size, action_dim=scene.action_dim, horizon=scene.horizon,
                    n_objects=n_objects, state_dim=state_dim(scene),
                    goal_indices=tuple(int(i) for i in state_goal_indices(scene)),
+                   state_latent_indices=tuple(int(i) for i in state_latent_indices(scene)),
                    task_reward=functools.partial(task_reward, scene))
 
 
@@ -134,7 +135,7 @@ def evaluate(envs, method: Method, config: RunConfig, horizon: int, video: str |
 # -- the run --------------------------------------------------------------------------------------
 def make_method(config: RunConfig, spec: EnvSpec) -> Method:
     """The run's method, built from the registry (``harness/methods.py``); ``build_config`` checked its name."""
-    return method_info(config.method).cls(config, spec, config.seed)
+    return method_info(config.method).class_for(config.representation)(config, spec, config.seed)
 
 
 def _rng_state(rng: np.random.Generator) -> dict:
@@ -217,9 +218,9 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
 
     envs = make_envs(config, scene)
     try:
-        if method.learns_representation:
+        if method.explores_first:
             images = _exploration_images(folder, envs, config, horizon, rng, progress)
-        else:  # no exploration episodes and no representation steps (Algorithm 1, lines 1-3)
+        else:  # no exploration episodes (Algorithm 1, line 1)
             images = np.zeros((0, *envs.single_observation_space["observation"].shape), np.float32)
         if state["stage"] == "representation":
             if drm_source is not None and state["representation_step"] == 0:

@@ -1,3 +1,4 @@
 """REPlan (the paper's method) and its ablations; importing the package registers them."""
 
-from replan import ablations, agent  # noqa: F401  (registers replan, replan-no-cm, replan-no-drm, replan-no-rem-cm)
+# registers replan, replan-no-cm, replan-no-drm and replan-no-rem-cm, then replan on the true state
+from replan import ablations, agent, on_state  # noqa: F401

@@ -45,6 +45,8 @@ class EnvSpec:
     # reward (achieved_goal, desired_goal) -> 0 at the goal, -1 elsewhere
     state_dim: int = 0
     goal_indices: tuple[int, ...] = ()
+    # the robot's and the movable objects' positions in the state vector (rlcore/true_state.py)
+    state_latent_indices: tuple[int, ...] = ()
     task_reward: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
 
@@ -54,6 +56,9 @@ class Method(ABC):
     # False for a method that learns from the true state as it is: the loop then runs no
     # exploration episodes and no representation steps before the RL epochs
     learns_representation = True
+    # random-exploration episodes before the RL epochs (Algorithm 1, line 1): their observations
+    # train the representation, or, on the true state, seed what the method keeps of seen states
+    explores_first = True
 
     @abstractmethod
     def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:

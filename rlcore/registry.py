@@ -17,13 +17,15 @@ The traits are what the harness and the studies must know of a method without im
 - ``robot_branch``: False for DR-GRL (``drm.robot_branch`` is false and cannot be set true);
 - ``vae_latent_dim``: the method's own default ``vae.latent_dim`` (None: ``VAEConfig``'s);
 - ``representations``: what it can learn from (``rlcore.method.REPRESENTATIONS``), its default
-  first; a run with another is refused;
+  first; a run with another is refused. ``@register_variant(name, representation)`` adds one,
+  with the class that learns from it (REPlan, LEAP and RIS on the true state are subclasses
+  that swap the representation: ``MethodInfo.class_for``);
 - ``her``: its own default (future_p, generated_p) of HER's relabelling (None: the run config's).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,11 @@ class MethodInfo:
     vae_latent_dim: int | None = None
     representations: tuple[str, ...] = ("images",)
     her: tuple[float, float] | None = None
+    variants: tuple[tuple[str, type], ...] = ()  # (representation, class) added by register_variant
+
+    def class_for(self, representation: str) -> type:
+        """The class that learns from ``representation`` (``cls`` for the ones it declares itself)."""
+        return dict(self.variants).get(representation, self.cls)
 
 
 _METHODS: dict[str, MethodInfo] = {}
@@ -52,6 +59,24 @@ def register_method(name: str, **traits):
                              f"and {cls.__qualname__}")
         cls.name = name
         _METHODS[name] = MethodInfo(name=name, cls=cls, **traits)
+        return cls
+
+    return decorate
+
+
+def register_variant(name: str, representation: str):
+    """Class decorator: ``cls`` is method ``name`` learning from ``representation`` (registered
+    after the method itself, whose traits it shares)."""
+
+    def decorate(cls: type) -> type:
+        if name not in _METHODS:
+            raise ValueError(f"{cls.__qualname__} is a variant of {name!r}, which is not registered (yet)")
+        info = _METHODS[name]
+        if representation in info.representations and info.class_for(representation) is not cls:
+            raise ValueError(f"{name!r} already learns from {representation} ({info.class_for(representation).__qualname__})")
+        cls.name = name
+        _METHODS[name] = replace(info, representations=tuple(dict.fromkeys((*info.representations, representation))),
+                                 variants=(*info.variants, (representation, cls)))
         return cls
 
     return decorate

@@ -28,17 +28,20 @@ from torch import nn
 
 @dataclass(frozen=True)
 class TD3Config:
-    hidden: tuple[int, ...] = (256, 256)
-    lr_actor: float = 3e-4
-    lr_critic: float = 3e-4
-    tau: float = 0.005
-    gamma: float = 0.99
-    policy_noise: float = 0.2
+    """The sparse goal-reaching recipe (docs/references.md, "TD3 + HER"; measured in docs/results.md),
+    not TD3's locomotion defaults (2 x 256, Adam 3e-4, tau 0.005, gamma 0.99, noise 0.1, no penalty)."""
+
+    hidden: tuple[int, ...] = (256, 256, 256)  # OpenAI baselines' HER and rl-zoo's push
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    tau: float = 0.05  # per update, as rl-zoo (baselines: polyak 0.95 once per 40-update cycle)
+    gamma: float = 0.98  # baselines' 1 - 1/T for its 50-step episodes; the value measured on push
+    policy_noise: float = 0.2  # TD3's target smoothing, clipped at noise_clip
     noise_clip: float = 0.5
     policy_delay: int = 2
-    exploration_noise: float = 0.1
-    action_l2: float = 0.0  # penalty on pre-tanh actions, as in the HER reference (off by default)
-    target_clip: tuple[float, float] | None = None
+    exploration_noise: float = 0.2  # baselines' noise_eps: Gaussian std as a share of the action range
+    action_l2: float = 1.0  # penalty on the actions' square (tanh outputs), as baselines' action_l2
+    target_clip: tuple[float, float] | None = None  # td3-her: [-1/(1-gamma), 0]; None = unclipped
 
 
 def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
@@ -95,6 +98,15 @@ class Critic(nn.Module):
         x = torch.cat([obs, goal, action], dim=-1)
         return self.q1(x), self.q2(x)
 
+    def q1_value(self, obs, goal, action):
+        """Q1 alone: what the actor ascends (TD3's deterministic policy gradient)."""
+        return self.q1(torch.cat([obs, goal, action], dim=-1))
+
+
+def _adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam with its fused kernel (one pass over all parameters; the same update up to float rounding)."""
+    return torch.optim.Adam(params, lr=lr, fused=device.type in ("cpu", "cuda"))
+
 
 class TD3:
     def __init__(self, obs_dim: int, goal_dim: int, action_dim: int, config: TD3Config = TD3Config(),
@@ -102,10 +114,10 @@ class TD3:
         self.config, self.device, self.action_dim = config, torch.device(device), action_dim
         self.actor = Actor(obs_dim, goal_dim, action_dim, config.hidden).to(self.device)
         self.actor_target = copy.deepcopy(self.actor)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)
+        self.actor_optimizer = _adam(self.actor.parameters(), config.lr_actor, self.device)
         self.critic = Critic(obs_dim, goal_dim, action_dim, config.hidden).to(self.device)
         self.critic_target = copy.deepcopy(self.critic)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic)
+        self.critic_optimizer = _adam(self.critic.parameters(), config.lr_critic, self.device)
         self.obs_normalizer = RunningNormalizer(obs_dim).to(self.device)
         self.goal_normalizer = RunningNormalizer(goal_dim).to(self.device)
         self.total_updates = 0
@@ -148,15 +160,16 @@ class TD3:
                   "losses/qf1_values": q1.mean().item()}
         if self.total_updates % c.policy_delay == 0:
             pi = self.actor(obs, goal)
-            actor_loss = -self.critic(obs, goal, pi)[0].mean() + c.action_l2 * (pi**2).mean()
+            self.critic.requires_grad_(False)  # the actor's gradient flows through Q1; Q's own weights need none
+            actor_loss = -self.critic.q1_value(obs, goal, pi).mean() + c.action_l2 * (pi**2).mean()
             self.actor_optimizer.zero_grad()
             actor_loss.backward()
+            self.critic.requires_grad_(True)
             self.actor_optimizer.step()
             losses["losses/actor_loss"] = actor_loss.item()
             with torch.no_grad():
                 for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-                    for p, tp in zip(net.parameters(), target.parameters()):
-                        tp.mul_(1 - c.tau).add_(c.tau * p)
+                    torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), c.tau)
         return losses
 
     def state_dict(self) -> dict:

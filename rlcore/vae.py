@@ -165,7 +165,7 @@ class VAERepresentation:
     """The representation RIG, LEAP and RIS share: a beta-VAE trained on the exploration images,
     then frozen (``freeze``); a state is its posterior mean; the exploration latents are kept."""
 
-    def _init_vae(self, config, spec: EnvSpec, seed: int) -> None:
+    def _init_representation(self, config, spec: EnvSpec, seed: int) -> None:
         if config.vae.image_size != spec.image_size:
             raise ConfigError(f"vae.image_size is {config.vae.image_size} but the budget's images are "
                               f"{spec.image_size} px; set both to the same size")
@@ -197,12 +197,12 @@ class VAERepresentation:
         """The VAE's posterior means."""
         return self.vae.encode_images(images)
 
-    def _vae_state(self) -> dict:
+    def _representation_state(self) -> dict:
         return {"vae": self.vae.state_dict(), "vae_optimizer": self.vae_optimizer.state_dict(),
                 "exploration_latents": self.exploration_latents, "rng": self.rng.bit_generator.state,
                 "frozen": self.frozen}
 
-    def _load_vae_state(self, state: dict) -> None:
+    def _load_representation_state(self, state: dict) -> None:
         self.vae.load_state_dict(state["vae"])
         self.vae_optimizer.load_state_dict(state["vae_optimizer"])
         self.exploration_latents = state["exploration_latents"]

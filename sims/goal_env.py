@@ -27,7 +27,8 @@
   ``obs_mode="state"`` the same configuration's state vector is ``goal_state``.
   ``goal_observation`` is whichever of the two the observations are.
 - ``state_goal_indices(scene)``: where the goal coordinates sit in the state vector
-  (``state[..., idx] == achieved_goal``); ``task_reward(scene, achieved, desired)`` is
+  (``state[..., idx] == achieved_goal``); ``state_latent_indices(scene)``: the robot's and the
+  objects' positions in it; ``task_reward(scene, achieved, desired)`` is
   ``compute_reward`` without an environment.
 - Evaluation-only extras: :meth:`render_segmentation`, :attr:`camera` (intrinsics/extrinsics),
   :meth:`get_state` / :meth:`set_state`, and privileged positions.
@@ -91,6 +92,14 @@ def state_goal_indices(scene: Scene) -> np.ndarray:
         first = 0 if target == "ee" else 4 + 7 * movable.index(target)
         indices.extend(range(first, first + d))
     return np.asarray(indices, dtype=np.int64)
+
+
+def state_latent_indices(scene: Scene) -> np.ndarray:
+    """The positions in the ``obs_mode="state"`` vector of the end effector (0:3), the finger
+    opening (3) and each movable object's position (4 + 7k : 7 + 7k): the poses without the
+    quaternions, offsets and velocities (what a learned latent of the robot and objects encodes)."""
+    objects = [range(4 + 7 * k, 7 + 7 * k) for k in range(len(scene.movable_objects))]
+    return np.asarray([0, 1, 2, 3, *[i for block in objects for i in block]], dtype=np.int64)
 
 
 def goal_distances(scene: Scene, achieved_goal, desired_goal) -> tuple[np.ndarray, np.ndarray]:

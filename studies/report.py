@@ -23,6 +23,7 @@ COLUMNS = [
     ("sim", "eval", "sim", "{}"),
     ("seed", "eval", "seed", "{}"),
     ("budget", "eval", "budget", "{}"),
+    ("learns from", "config", "representation", "{}"),
     ("latent", "config", "latent_scaling", "{}"),
     ("exploration starts", "config", "exploration_object_starts", "{}"),
     ("DRM from", "config", "drm_from", "{}"),
@@ -102,10 +103,11 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     goal_start_probability = config.get("exploration_goal_start_probability", GOAL_START_PROBABILITY)
     if config["exploration_object_starts"] == "start_or_goal" and goal_start_probability != GOAL_START_PROBABILITY:
         config["exploration_object_starts"] += f" (goal {goal_start_probability:g})"
+    config.setdefault("representation", "images")  # run folders from before the option learned from images
     info = METHOD_INFO.get(config.get("method"))
     if info is None or not info.drm_state_latent:
         config.pop("latent_scaling")  # the option scales DRM's state latent only (replan/agent.py)
-    if info is not None and info.trains_drm:  # where its DRM started (harness/drm_warm_start.py)
+    if info is not None and info.trains_drm and config["representation"] == "images":  # where its DRM started
         provenance = json.loads((path / PROVENANCE).read_text()) if (path / PROVENANCE).is_file() else {}
         source = provenance.get("drm_init")
         config["drm_from"] = f"{source['task']}, {source['sim']}, s{source['seed']}" if source else "scratch"

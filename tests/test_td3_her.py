@@ -73,7 +73,8 @@ def test_td3_her_smoke_run_needs_no_images_and_resumes(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("method, representation, message", [
-    ("rig", "state", "rig learns from images only, not from state; --representation state runs td3-her"),
+    ("rig", "state", "rig learns from images only, not from state; --representation state runs replan, leap, ris, "
+                     "td3-her"),
     ("td3-her", "images", "td3-her learns from state only, not from images"),
 ])
 def test_a_method_refuses_a_representation_it_cannot_learn_from(method, representation, message):

@@ -113,7 +113,7 @@ def test_report_shows_where_an_unfinished_run_stopped(tmp_path, capsys):
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert main(["report", str(run)]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1]
-    assert f"quick, stopped at epoch 3/{config.epochs()} (evaluated at 2) | parts |" in row
+    assert f"quick, stopped at epoch 3/{config.epochs()} (evaluated at 2) | images | parts |" in row
     assert "| 50% | 0.040 | 400 |" in row
 
 

@@ -1,0 +1,106 @@
+"""REPlan, LEAP and RIS on the true state (``--representation state``): the latent read from the
+state vector (rlcore/true_state.py), the registry's variants, and each method's run end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+import sims
+from cli.main import main
+from harness.config import ConfigError, build_config
+from harness.methods import METHOD_INFO
+from harness.train import env_spec, make_method, task_scene
+from rlcore import registry
+from rlcore.registry import register_method, register_variant
+from rlcore.true_state import MIN_STD, TrueStateLatent
+from sims.goal_env import state_latent_indices
+
+
+@pytest.mark.parametrize("sim", ["pybullet", "sapien"])
+def test_the_state_latent_is_the_end_effector_the_finger_and_each_objects_position(sim):
+    env = sims.make("push", sim=sim, obs_mode="state")
+    try:
+        obs, _ = env.reset(seed=4)
+        base = env.unwrapped
+        picked = obs["observation"][state_latent_indices(base.scene)]
+        assert picked.shape == (4 + 3,)
+        np.testing.assert_allclose(picked[:3], base.ee_position(), atol=1e-6)
+        np.testing.assert_allclose(picked[4:7], base.object_position("puck"), atol=1e-6)
+    finally:
+        env.close()
+
+
+def test_the_true_state_latent_is_standardised_by_the_exploration_states():
+    config = build_config("leap", "push", "pybullet", 0, "smoke", overrides={"representation": "state"})
+    spec = env_spec(task_scene(config), config)
+    latent = TrueStateLatent(spec)
+    rng = np.random.default_rng(0)
+    states = rng.normal(0.3, 0.1, size=(500, spec.state_dim)).astype(np.float32)
+    states[:, 6] = 0.02  # the puck's height: exploration never moves it
+    metrics = latent.fit(states)
+    z = latent.encode(states)
+    assert z.shape == (500, 7) and metrics["state/floored_coordinates"] == 1.0
+    np.testing.assert_allclose(z[:, [0, 1, 4, 5]].mean(0), 0.0, atol=1e-5)
+    np.testing.assert_allclose(z[:, [0, 1, 4, 5]].std(0), 1.0, atol=1e-3)
+    assert latent.std[6] == pytest.approx(MIN_STD) and np.all(z[:, 6] == 0.0)  # floored, not blown up
+    np.testing.assert_allclose(latent.positions(z), states[:, spec.state_latent_indices], atol=1e-5)
+    assert [(p.start, p.stop) for p in latent.parts] == [(0, 4), (4, 7)]  # robot, then the puck
+
+
+@pytest.mark.parametrize("method, cls", [("replan", "REPlanOnState"), ("leap", "LEAPOnState"),
+                                         ("ris", "RISOnState")])
+def test_replan_leap_and_ris_learn_from_the_state_through_their_variants(method, cls):
+    info = METHOD_INFO[method]
+    assert info.representations == ("images", "state")
+    assert info.class_for("state").__name__ == cls and info.class_for("images") is info.cls
+    config = build_config(method, "push", "pybullet", 0, "smoke", overrides={"representation": "state"})
+    built = make_method(config, env_spec(task_scene(config), config))
+    assert type(built).__name__ == cls and built.latent_dim == 7
+    assert built.explores_first and not built.learns_representation  # exploration states, no representation steps
+
+
+def test_a_variant_needs_its_method_and_one_class_per_representation(monkeypatch):
+    monkeypatch.setattr(registry, "_METHODS", {})  # a registry of this test's own
+    with pytest.raises(ValueError, match="not registered"):
+        register_variant("no-such-method", "state")(type("Orphan", (), {}))
+    register_method("test-variant-owner")(owner := type("Owner", (), {}))
+    register_variant("test-variant-owner", "state")(first := type("First", (owner,), {}))
+    with pytest.raises(ValueError, match="already learns from state"):
+        register_variant("test-variant-owner", "state")(type("Second", (owner,), {}))
+    assert first.name == "test-variant-owner"
+
+
+def test_drm_init_from_is_refused_on_the_true_state():
+    with pytest.raises(ConfigError, match="drm_init_from starts a DRM from images"):
+        build_config("replan", "push", "pybullet", 0, "smoke",
+                     overrides={"representation": "state", "drm_init_from": "runs/some-run"})
+
+
+FAST_PLANNERS = {"leap": {"leap": {"population": 64, "elites": 8, "iterations": 3}}}
+
+
+@pytest.mark.parametrize("method", ["replan", "leap", "ris"])
+def test_a_state_run_trains_evaluates_resumes_and_reports(method, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--task", "push", "--method", method, "--representation", "state", "--budget", "smoke",
+            "--out", str(out), "--no-progress"]
+    if method in FAST_PLANNERS:
+        (tmp_path / "fast.yaml").write_text(yaml.safe_dump(FAST_PLANNERS[method]))
+        argv += ["--config", str(tmp_path / "fast.yaml")]
+    assert main(argv) == 0
+    states = np.load(out / "exploration.npz")["images"]
+    assert states.ndim == 2 and states.shape[1] == 4 + 13, "the exploration episodes kept states, not images"
+    representation = json.loads((out / "representation.json").read_text())
+    assert representation["state/exploration_states"] == len(states)
+    result = json.loads((out / "eval.json").read_text())
+    assert result["method"] == method and 0.0 <= result["success_rate"] <= 1.0
+    assert yaml.safe_load((out / "config.yaml").read_text())["representation"] == "state"
+    assert main([*argv, "--resume"]) == 0
+    assert main(["report", str(out)]) == 0
+    table = capsys.readouterr().out
+    row = next(line for line in table.splitlines() if line.startswith(f"| {method} | push |"))
+    assert "| state |" in row and "scratch" not in row, "a state run has no DRM to start from"
