@@ -39,6 +39,10 @@ class UserError(Exception):
 
 
 # ----------------------------------------------------------------------------------------------
+REPRESENTATION_HELP = ("what the method learns from: images (the camera) or state (the true state: td3-her, and "
+                       "replan, leap, ris on the positions; rig, dr-grl and the ablations refuse it); default: "
+                       "the method's own")
+
 def cmd_tasks(args) -> int:
     from sims.tasks import load_task, task_files
 
@@ -546,8 +550,7 @@ def _add_train_options(p) -> None:
     p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1, help="environments collecting at once")
     p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
-                   help="what the method learns from: images (the camera) or state (the true state vector; "
-                        "--method td3-her); default: the method's own")
+                   help=REPRESENTATION_HELP)
     p.add_argument("--sim-backend", default=None, choices=list(SIM_BACKEND_CHOICES),
                    help="SAPIEN only: physx_cuda simulates all --num-envs in one process on a GPU; "
                         "physx_cpu one per worker process (default auto: physx_cuda where a GPU exists)")
@@ -619,8 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=_positive_int, default=1)
     p.add_argument("--out", default=None, help="folder of the runs (default runs/compare-<task>-<sim>-<budget>)")
     p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
-                   help="what the method learns from: images (the camera) or state (the true state vector; "
-                        "--method td3-her); default: the method's own")
+                   help=REPRESENTATION_HELP)
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--update-readme", default=None, metavar="README.md",
@@ -637,8 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", default="quick", choices=list(BUDGETS))
     p.add_argument("--num-envs", type=_positive_int, default=1)
     p.add_argument("--representation", default=None, choices=list(REPRESENTATIONS),
-                   help="what the method learns from: images (the camera) or state (the true state vector; "
-                        "--method td3-her); default: the method's own")
+                   help=REPRESENTATION_HELP)
     p.add_argument("--config", default=None, help="YAML overrides applied to every run")
     p.add_argument("--out", default=None, help="folder of the grid (default runs/sweep-<budget>)")
     p.add_argument("--executor", default="local", choices=["local", "ray"],

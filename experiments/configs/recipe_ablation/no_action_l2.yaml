@@ -1,0 +1,2 @@
+# the recipe without the penalty on the actions' square
+td3: {action_l2: 0.0}
