@@ -11,7 +11,7 @@ more than 1 cm (``harness.train.moved_object_share``, what every run logs per ep
 Writes one CSV row per (task, simulator, scheme) to stdout, or to ``--out``.
 
 Measured answer (PyBullet, 50 episodes each, 2026-12-21; results/exploration_share.csv): rarely.
-On ``push`` 0 % with no random actions, with epsilon 0.2 (the runs' default) and with epsilon 0.3,
+On ``push`` 0 % with no random actions, with epsilon 0.2 (the runs' default then) and with epsilon 0.3,
 and 10 % with sticky actions (p 0.06, held 5-14 steps); on ``pusher_1`` 0 %, 4 %, 2 % and 6 %.
 """
 
@@ -29,7 +29,7 @@ from rlcore.exploration import PolicyRandomActions
 
 SCHEMES = {  # name: (scheme, p, hold)
     "none": ("epsilon", 0.0, (5, 14)),
-    "epsilon 0.2 (the runs' default)": ("epsilon", 0.2, (5, 14)),
+    "epsilon 0.2": ("epsilon", 0.2, (5, 14)),
     "epsilon 0.3": ("epsilon", 0.3, (5, 14)),
     "sticky 0.06, hold 5-14": ("sticky", 0.06, (5, 14)),
 }
