@@ -22,13 +22,13 @@ evaluated so far (the smallest over the seeds: a row is final when it says 200,0
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from harness.run_folder import RunFolder
 from studies.tables import csv_table, markdown_table
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,10 +50,7 @@ def run_arm(root: Path, arm: str, sims: list[str], seeds: list[int], workers: in
 
 def seed_curve(folder: Path) -> dict | None:
     """One run folder's evaluations (env steps, success) and its mean moved-object share so far."""
-    metrics = folder / "metrics.jsonl"
-    if not metrics.is_file():
-        return None
-    rows = [json.loads(line) for line in metrics.read_text().splitlines() if line.strip()]
+    rows = RunFolder(folder).metrics()
     evaluated = [r for r in rows if "eval/success_rate" in r]
     if not evaluated:
         return None

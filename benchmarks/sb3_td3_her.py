@@ -38,6 +38,7 @@ import yaml
 
 import sims
 from harness.config import build_config, load_overrides
+from harness.run_folder import RunFolder
 from harness.train import evaluation_seeds
 from rlcore.atomic import write_text
 from studies.tables import csv_table, markdown_table
@@ -126,11 +127,8 @@ def seed_curve(folder: Path) -> dict | None:
     """(env steps, success) at each evaluation of an ours or an SB3 folder so far."""
     if (folder / CURVE).is_file():
         points = [(p["env_steps"], p["success"]) for p in json.loads((folder / CURVE).read_text())]
-    elif (folder / "metrics.jsonl").is_file():
-        rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines() if line.strip()]
-        points = [(r["env_steps"], r["eval/success_rate"]) for r in rows if "eval/success_rate" in r]
     else:
-        return None
+        points = [(r["env_steps"], r["eval/success_rate"]) for r in RunFolder(folder).metrics() if "eval/success_rate" in r]
     return {"steps": np.array([p[0] for p in points]), "success": np.array([p[1] for p in points])} if points else None
 
 

@@ -141,12 +141,7 @@ class REPlan(PursuesSubgoals, Method):
         found_objects = not self.spec.n_objects or metrics["object_prototypes"] > 0
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            parts = self._latent_parts() if found_objects else self._latent_parts()[:1]
-            self.latent_scale = part_scales(self.pool, parts, self.rng)
-            self.pool = self.pool * self.latent_scale
-            metrics.update({f"latent_scale_{name}": float(self.latent_scale[part][0])
-                            for name, part in zip(["robot", *[f"object{i}" for i in range(self.spec.n_objects)]],
-                                                  self._latent_parts())})
+            metrics.update(self._scale_parts(self._latent_parts() if found_objects else self._latent_parts()[:1]))
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
         metrics["restarts"] = float(self.drm.restarts)
         if not found_objects:  # the known failure, said out loud
@@ -164,6 +159,15 @@ class REPlan(PursuesSubgoals, Method):
                           "cells on per image); DRM has found the arm in other runs, so train again with "
                           "another --seed", stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
+
+    def _scale_parts(self, parts: list[slice]) -> dict[str, float]:
+        """``latent_scale`` from the seen-state pool (``part_scales`` over ``parts``), applied to the
+        pool; returns each part's multiplier (robot, object0, ...)."""
+        self.latent_scale = part_scales(self.pool, parts, self.rng)
+        self.pool = self.pool * self.latent_scale
+        names = ["robot", *[f"object{i}" for i in range(len(self._latent_parts()) - 1)]]
+        return {f"latent_scale_{name}": float(self.latent_scale[part][0])
+                for name, part in zip(names, self._latent_parts())}
 
     def _freeze(self) -> None:
         self.frozen = True

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from replan.agent import REPlan, part_scales
+from replan.agent import REPlan
 from replan.diagnostics import rem_scores, reward_composition
 from rlcore.probes import DIAGNOSE_SEED, POLICY_EPISODES
 from rlcore.registry import register_variant
@@ -45,11 +45,7 @@ class REPlanOnState(REPlan):
         self._freeze()
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            self.latent_scale = part_scales(self.pool, self._latent_parts(), self.rng)
-            self.pool = self.pool * self.latent_scale
-            names = ["robot", *[f"object{i}" for i in range(len(self._latent_parts()) - 1)]]
-            metrics.update({f"state/latent_scale_{name}": float(self.latent_scale[part][0])
-                            for name, part in zip(names, self._latent_parts())})
+            metrics.update({f"state/{k}": v for k, v in self._scale_parts(self._latent_parts()).items()})
         return metrics
 
     def _freeze(self) -> None:
@@ -61,9 +57,6 @@ class REPlanOnState(REPlan):
     def encode(self, images: np.ndarray) -> np.ndarray:
         """The standardised positions of state vectors, times ``latent_scale``."""
         return (self.true_state.encode(images) * self.latent_scale).astype(np.float32)
-
-    def drm_latent(self, latent: np.ndarray) -> np.ndarray:
-        raise TypeError("REPlan on the true state has no DRM latent to decode")
 
     def diagnose(self, envs, config, images, figures):
         """REM's pair accuracies on fresh episodes, and how the reward splits into robot and objects."""

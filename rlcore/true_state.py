@@ -56,10 +56,6 @@ class TrueStateLatent:
         """State vectors (..., state_dim) -> standardised latents (..., dim)."""
         return ((np.asarray(states, dtype=np.float32)[..., self.indices] - self.mean) / self.std).astype(np.float32)
 
-    def positions(self, latents: np.ndarray) -> np.ndarray:
-        """Latents back in the state's units (metres), e.g. to read a planned subgoal."""
-        return np.asarray(latents, dtype=np.float32) * self.std + self.mean
-
     def state_dict(self) -> dict:
         return {"mean": self.mean, "std": self.std}
 

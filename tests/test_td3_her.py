@@ -12,7 +12,7 @@ import sims
 from cli.main import main
 from harness.config import ConfigError, build_config
 from harness.train import env_spec, make_method, task_scene
-from sims.goal_env import state_goal_indices
+from sims.goal_env import state_goal_indices, state_latent_indices
 
 
 @pytest.mark.parametrize("task", ["reach", "push", "pick_place"])
@@ -97,7 +97,7 @@ def test_transfer_refuses_a_run_on_the_true_state_before_training(tmp_path, caps
 
 
 @pytest.mark.parametrize("sim", ["pybullet", "sapien"])
-def test_the_state_vector_holds_each_objects_offset_from_the_end_effector_and_its_velocity(sim):
+def test_the_state_vector_holds_offsets_and_velocities_and_its_latent_picks_the_positions(sim):
     from sims.experts import expert_for
     from sims.goal_env import state_dim
 
@@ -109,6 +109,10 @@ def test_the_state_vector_holds_each_objects_offset_from_the_end_effector_and_it
         np.testing.assert_allclose(obs["observation"][11:14], base.object_position("puck") - base.ee_position(),
                                    atol=1e-6)
         np.testing.assert_array_equal(obs["observation"][14:17], 0.0)  # at rest after a reset
+        # the true-state latent (rlcore/true_state.py) picks the end effector, finger and puck positions
+        picked = obs["observation"][state_latent_indices(base.scene)]
+        np.testing.assert_allclose(picked[:3], base.ee_position(), atol=1e-6)
+        np.testing.assert_allclose(picked[4:], base.object_position("puck"), atol=1e-6)
         expert, speeds = expert_for(env), []
         for _ in range(40):
             obs, *_ = env.step(expert(obs))

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import yaml
 
-import sims
 from cli.main import main
 from harness.config import ConfigError, build_config
 from harness.methods import METHOD_INFO
@@ -17,21 +16,6 @@ from harness.train import env_spec, make_method, task_scene
 from rlcore import registry
 from rlcore.registry import register_method, register_variant
 from rlcore.true_state import MIN_STD, TrueStateLatent
-from sims.goal_env import state_latent_indices
-
-
-@pytest.mark.parametrize("sim", ["pybullet", "sapien"])
-def test_the_state_latent_is_the_end_effector_the_finger_and_each_objects_position(sim):
-    env = sims.make("push", sim=sim, obs_mode="state")
-    try:
-        obs, _ = env.reset(seed=4)
-        base = env.unwrapped
-        picked = obs["observation"][state_latent_indices(base.scene)]
-        assert picked.shape == (4 + 3,)
-        np.testing.assert_allclose(picked[:3], base.ee_position(), atol=1e-6)
-        np.testing.assert_allclose(picked[4:7], base.object_position("puck"), atol=1e-6)
-    finally:
-        env.close()
 
 
 def test_the_true_state_latent_is_standardised_by_the_exploration_states():
@@ -47,7 +31,7 @@ def test_the_true_state_latent_is_standardised_by_the_exploration_states():
     np.testing.assert_allclose(z[:, [0, 1, 4, 5]].mean(0), 0.0, atol=1e-5)
     np.testing.assert_allclose(z[:, [0, 1, 4, 5]].std(0), 1.0, atol=1e-3)
     assert latent.std[6] == pytest.approx(MIN_STD) and np.all(z[:, 6] == 0.0)  # floored, not blown up
-    np.testing.assert_allclose(latent.positions(z), states[:, spec.state_latent_indices], atol=1e-5)
+    np.testing.assert_allclose(z * latent.std + latent.mean, states[:, spec.state_latent_indices], atol=1e-5)
     assert [(p.start, p.stop) for p in latent.parts] == [(0, 4), (4, 7)]  # robot, then the puck
 
 
