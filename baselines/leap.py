@@ -199,7 +199,7 @@ class LEAP(VAERepresentation, PursuesSubgoals, Method):
                             "charts/leap_plan_log_prior": float(log_priors.mean())})
             self._plan_terms.clear()
         metrics.update(self.relabelled_updates(buffer, rng, lambda batch: self.tdm.train_step(batch, rng),
-                                               updates=self.config.tdm.updates_per_epoch))
+                                               updates=self.config.tdm.updates_per_epoch, stage="reachability"))
         metrics.update(self.relabelled_updates(buffer, rng, self.td3.train))
         return metrics
 

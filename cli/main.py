@@ -299,6 +299,10 @@ def cmd_train(args) -> int:
     print(f"{result['method']:<10} {Path(result['task']).stem:<12} {result['sim']:<9} {result['seed']:>4} "
           f"{100 * result['success_rate']:>7.1f}% {result['final_distance']:>15.4f} {result['env_steps']:>10} "
           f"{result['wall_s']:>9.0f}")
+    if result.get("ms_per_env_step"):
+        from rlcore.stage_timer import format_breakdown
+
+        print(f"RL epochs, {format_breakdown(result['ms_per_env_step'])}")
     print(f"run folder: {out} (evaluation on {result['goals']} fixed goals)")
     return 0
 

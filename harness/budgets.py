@@ -2,7 +2,8 @@
 
 A budget fixes how much a run trains and measures; everything else about a run is its config.
 
-- ``smoke``: the whole pipeline in about a minute on 2 CPU cores (the end-to-end tests use it);
+- ``smoke``: the whole pipeline in about a minute on 2 CPU cores (the end-to-end tests use it),
+  evaluated once, after its second and last epoch;
 - ``quick``: 200,000 RL environment steps (the exploration episodes come on top), 0.4 policy
   updates per env step, 30 evaluation goals every 20,000 steps: a run of hours on 2 CPU cores;
 - ``long``: the same for 1,000,000 environment steps, an evaluation every 50,000;
@@ -61,7 +62,7 @@ class Budget:
 BUDGETS: dict[str, Budget] = {
     "smoke": Budget("smoke", exploration_episodes=2, representation_steps=20, representation_batch=8,
                     epochs=2, episodes_per_epoch=1, random_epochs=1, policy_updates_per_epoch=20,
-                    rem_steps_per_epoch=10, batch_size=64, eval_goals=2, eval_every=1, horizon=40,
+                    rem_steps_per_epoch=10, batch_size=64, eval_goals=2, eval_every=2, horizon=40,
                     diagnose_episodes=2, diagnose_grid=4),
     # epochs, random_epochs, policy_updates_per_epoch and eval_every of quick and long are
     # for_horizon's: what is written here is push's (100-step episodes)

@@ -11,6 +11,11 @@
                  then ``method.train_epoch``; a checkpoint after every epoch
     evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
 
+Every epoch's row in ``metrics.jsonl`` has its time by stage, in milliseconds per env step
+(``time/<stage>_ms``: ``rlcore/stage_timer.py``), the evaluation and the checkpoint included, so
+the stages add up to ``time/total_ms``; ``eval.json`` has the run's breakdown (``ms_per_env_step``)
+and ``pre_epochs_s``, the seconds of exploration and representation training before the epochs.
+
 Collection is vectorised from the start: ``num_envs`` copies of the task
 (``sims.make_vector``: worker processes on a CPU, one batched ManiSkill GPU simulation for SAPIEN
 on a GPU) and every method acts on a batch. A run killed at any point resumes from its last
@@ -50,6 +55,7 @@ from rlcore.her import HERReplayBuffer
 from rlcore.method import EnvSpec, Method
 from rlcore.plots import learning_curve
 from rlcore.rollouts import Episodes, run_episodes
+from rlcore.stage_timer import ms_per_step, run_breakdown
 from sims.goal_env import state_dim, state_goal_indices, state_latent_indices, task_reward
 from sims.sampling import GOAL_START_PROBABILITY
 from sims.tasks import resolve_task
@@ -229,24 +235,33 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
                 _fit_representation(method, images, state, budget, rng, checkpoint_now, progress)
             metrics = method.finish_representation(images)
             state["stage"] = "epochs"
+            state["pre_epochs_s"] = time.monotonic() - started
             state["representation"] = metrics
             write_json(folder.path / REPRESENTATION, metrics)
             checkpoint_now()
         epochs = config.epochs()
         result = None
         bar = tqdm(total=epochs, initial=state["epoch"], desc="RL epochs", unit="epoch", disable=not progress)
+        timer = method.timer
+        timer.take()  # the epochs' stages only
+        since = time.perf_counter()
         while state["epoch"] < epochs:
             epoch = state["epoch"] + 1
             row = _train_one_epoch(envs, method, buffer, config, scene, epoch, rng)
             state["env_steps"] += row["episodes"] * horizon
             if epoch % budget.eval_every == 0 or epoch == epochs:
                 video = str(folder.path / "eval.mp4") if epoch == epochs else None
-                result = evaluate(envs, method, config, horizon, video=video)
+                with timer.stage("evaluation", absorb=True):
+                    result = evaluate(envs, method, config, horizon, video=video)
                 row.update({"eval/success_rate": result["success_rate"], "eval/final_distance": result["final_distance"]})
             state["epoch"] = epoch
+            now = time.perf_counter()  # this epoch's time, with the last epoch's checkpoint
+            row.update(ms_per_step(timer.take(), now - since, row["episodes"] * horizon))
+            since = now
             row.update({"epoch": epoch, "env_steps": state["env_steps"], "wall_s": time.monotonic() - started})
-            folder.log_metrics(row)
-            checkpoint_now()
+            with timer.stage("checkpoint"):
+                folder.log_metrics(row)
+                checkpoint_now()
             bar.update(1)
             bar.set_postfix(success=f"{row['train/success_rate']:.2f}")
         bar.close()
@@ -257,7 +272,10 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
         folder.close()
     result.update({"method": config.method, "task": config.task, "sim": config.sim, "seed": config.seed,
                    "budget": budget.name, "env_steps": state["env_steps"], "epochs": state["epoch"],
-                   "wall_s": time.monotonic() - started, "representation": state.get("representation", {})})
+                   "wall_s": time.monotonic() - started, "representation": state.get("representation", {}),
+                   "ms_per_env_step": run_breakdown(folder.metrics())})
+    if "pre_epochs_s" in state:  # runs from before the timings lack it
+        result["pre_epochs_s"] = state["pre_epochs_s"]
     moved = [r["train/moved_object_share"] for r in folder.metrics() if "train/moved_object_share" in r]
     if moved:  # over all the run's exploring episodes, the warm-up's random ones included
         result["moved_object_share"] = float(np.mean(moved))
@@ -353,8 +371,9 @@ def _train_one_epoch(envs, method, buffer, config: RunConfig, scene, epoch: int,
                           random_action_p=config.random_action_p, rng=rng,
                           random_action_scheme=config.random_action_scheme,
                           random_action_hold=config.random_action_hold)
-        for i in range(n):
-            buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
+        with method.timer.stage("replay_add"):
+            for i in range(n):
+                buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
         collected.append(ep)
     trajectories = np.concatenate([e.latents for e in collected])
     metrics = method.train_epoch(buffer, trajectories, rng)

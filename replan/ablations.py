@@ -139,7 +139,7 @@ class REPlanNoREMCM(REPlanNoCM):
 
     def _train_subgoal_metric(self, buffer, trajectories, rng):
         return self.relabelled_updates(buffer, rng, lambda batch: self.tdm.train_step(batch, rng),
-                                       updates=self.config.tdm.updates_per_epoch)
+                                       updates=self.config.tdm.updates_per_epoch, stage="reachability")
 
     def _metric_state(self) -> dict:
         return {"tdm": self.tdm.state_dict()}

@@ -108,9 +108,10 @@ class REPlan(PursuesSubgoals, Method):
         """REM's share of an epoch: held-out accuracy on this epoch's trajectories, then its steps."""
         recent = buffer.latest_observations(REM_EPISODES)
         # held out: this epoch's trajectories of the current policy, before REM trains on them
-        metrics = {"charts/rem_accuracy_heldout": self.rem.accuracy(trajectories, rng, n=512)}
-        for _ in range(self.config.budget.rem_steps_per_epoch):
-            metrics.update(self.rem.train_step(recent, rng))
+        with self.timer.stage("reachability"):
+            metrics = {"charts/rem_accuracy_heldout": self.rem.accuracy(trajectories, rng, n=512)}
+            for _ in range(self.config.budget.rem_steps_per_epoch):
+                metrics.update(self.rem.train_step(recent, rng))
         return metrics
 
     def _representation_state(self) -> dict:

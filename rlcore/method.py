@@ -18,18 +18,24 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
 ``state_dict`` / ``load_state_dict`` make a run resumable; ``latent_reward`` is the reward the
 replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's generated goals.
 ``seeded_acting(seed)`` wraps an evaluation so that it depends only on the trained model and the
-seed (CEM's samples would otherwise carry on from wherever training left them).
+seed (CEM's samples would otherwise carry on from wherever training left them). ``timer`` (a
+``rlcore/stage_timer.py`` StageTimer) receives the seconds of the method's stages: ``plan``,
+``her_sample``, ``policy_update``, ``reachability`` (REM's or a TDM's steps); the loop adds
+its own (env step, render, encode, act, curiosity).
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from rlcore.stage_timer import StageTimer
 
 REPRESENTATIONS = ("images", "state")  # what a method's observations are: camera images, or the true state
 
@@ -101,17 +107,26 @@ class Method(ABC):
         vector env) and its figures, written into the folder ``figures``; returns the scores."""
         return {}
 
+    @functools.cached_property
+    def timer(self) -> StageTimer:
+        """Seconds per stage of this method's work; the harness reads them once an epoch."""
+        return StageTimer()
+
     def relabelled_updates(self, buffer, rng: np.random.Generator, step, updates: int | None = None,
-                           batch_size: int | None = None) -> dict[str, float]:
+                           batch_size: int | None = None, stage: str = "policy_update") -> dict[str, float]:
         """``updates`` (default: the budget's ``policy_updates_per_epoch``) calls of ``step(batch)`` on
-        HER batches relabelled with this method's ``latent_reward`` and ``goal_sampler``; the last metrics."""
+        HER batches relabelled with this method's ``latent_reward`` and ``goal_sampler``; the last
+        metrics, as floats (a step may return 0-d tensors: they are read once, here). The steps are
+        timed as ``stage``, the sampling as ``her_sample``."""
         budget = self.config.budget
         sampler = self.goal_sampler(rng)
         metrics = {}
         for _ in range(budget.policy_updates_per_epoch if updates is None else updates):
-            batch = buffer.sample(batch_size or budget.batch_size, self.latent_reward, rng, goal_generator=sampler)
-            metrics.update(step(batch))
-        return metrics
+            with self.timer.stage("her_sample"):
+                batch = buffer.sample(batch_size or budget.batch_size, self.latent_reward, rng, goal_generator=sampler)
+            with self.timer.stage(stage):
+                metrics.update(step(batch))
+        return {key: float(value) for key, value in metrics.items()}
 
     @contextlib.contextmanager
     def seeded_acting(self, seed: int):
@@ -171,7 +186,8 @@ class PursuesSubgoals:
     def act(self, z, t, explore, rng):
         if t % self.segment == 0:
             remaining = self.n_subgoals - t // self.segment
-            for i in range(len(z)):
-                self._current[i] = self.subgoal_plan(i, z[i], remaining)[0] if remaining > 0 else self._goal[i]
+            with self.timer.stage("plan"):
+                for i in range(len(z)):
+                    self._current[i] = self.subgoal_plan(i, z[i], remaining)[0] if remaining > 0 else self._goal[i]
         action = self.td3.select_action(z, self._current, rng if explore else None)
         return action, self._current.copy()

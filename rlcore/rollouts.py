@@ -5,13 +5,16 @@ batch of episodes at a time, each step encoded by the method, acted on and store
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
 intrinsic bonus; with ``explore`` the run's random actions replace a share of the policy's
 (``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
-``random_actions`` replaces all of them (the warm-up epochs).
+``random_actions`` replaces all of them (the warm-up epochs). Its stages are timed on the
+method's ``timer`` (``env_reset``, ``env_step`` less the env's own ``render``, ``encode``,
+``act``, ``curiosity``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import gymnasium as gym
 import numpy as np
 
 from rlcore.exploration import PolicyRandomActions
@@ -34,10 +37,14 @@ class Episodes:
 def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
                  random_action_p: float, rng: np.random.Generator, record: bool = False,
                  random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)) -> Episodes:
-    obs, reset_info = envs.reset(seed=seeds)
-    goal_observations = np.stack(envs.get_attr("goal_observation"))  # the goal image, or the goal's state
-    z = method.encode(obs["observation"])
-    method.start_episodes(z, method.encode(goal_observations), explore)
+    timer = method.timer
+    with timer.stage("env_reset"):
+        obs, reset_info = envs.reset(seed=seeds)
+        goal_observations = np.stack(envs.get_attr("goal_observation"))  # the goal image, or the goal's state
+    with timer.stage("encode"):
+        z, z_goal = method.encode(obs["observation"]), method.encode(goal_observations)
+    with timer.stage("act"):
+        method.start_episodes(z, z_goal, explore)
     latents, actions, goals, bonus, achieved = [z], [], [], [], [obs["achieved_goal"]]
     randomise = PolicyRandomActions(random_action_scheme, random_action_p if explore else 0.0, len(seeds), rng,
                                     random_action_hold)
@@ -45,15 +52,20 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
     frames = [np.concatenate([obs["observation"][0], goal_observations[0]], axis=1)] if record else None
     info = {}
     for t in range(horizon):
-        action, goal = method.act(z, t, explore, rng)
-        if random_actions:
-            action = rng.uniform(-1, 1, size=action.shape).astype(np.float32)
-        else:
-            action = randomise(action)
-        obs, _, _, _, info = envs.step(action)
+        with timer.stage("act"):
+            action, goal = method.act(z, t, explore, rng)
+            if random_actions:
+                action = rng.uniform(-1, 1, size=action.shape).astype(np.float32)
+            else:
+                action = randomise(action)
+        with timer.stage("env_step"):
+            obs, _, _, _, info = envs.step(action)
+            timer.add_nested("render", render_seconds(envs, info))
         achieved.append(obs["achieved_goal"])
-        z = method.encode(obs["observation"])
-        bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
+        with timer.stage("encode"):
+            z = method.encode(obs["observation"])
+        with timer.stage("curiosity"):
+            bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
         latents.append(z)
         actions.append(action)
         goals.append(goal)
@@ -66,3 +78,10 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
         start_distance=np.asarray(reset_info["object_goal_distance"], dtype=np.float64),
         achieved=np.stack(achieved, 1).astype(np.float32), frames=frames,
     )
+
+
+def render_seconds(envs, info: dict) -> float:
+    """Seconds of a vector step the main process waited on rendering (the GoalEnv's ``render_s``):
+    all rows' in one process (``SyncVectorEnv``), one row's worth with the rows in parallel workers."""
+    seconds = np.asarray(info.get("render_s", 0.0), dtype=np.float64)
+    return float(seconds.sum() if isinstance(envs, gym.vector.SyncVectorEnv) else seconds.mean())

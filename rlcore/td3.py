@@ -136,7 +136,8 @@ class TD3:
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     def train(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One TD3 update from a batch with keys obs, action, reward, next_obs, goal."""
+        """One TD3 update from a batch with keys obs, action, reward, next_obs, goal. The losses come
+        back as 0-d tensors, read on the host only when logged (no sync per update on a GPU)."""
         c = self.config
         self.total_updates += 1
         obs, action, reward = batch["obs"], batch["action"], batch["reward"].reshape(-1, 1)
@@ -156,8 +157,8 @@ class TD3:
         self.critic_optimizer.zero_grad()
         (qf1_loss + qf2_loss).backward()
         self.critic_optimizer.step()
-        losses = {"losses/qf1_loss": qf1_loss.item(), "losses/qf2_loss": qf2_loss.item(),
-                  "losses/qf1_values": q1.mean().item()}
+        losses = {"losses/qf1_loss": qf1_loss.detach(), "losses/qf2_loss": qf2_loss.detach(),
+                  "losses/qf1_values": q1.detach().mean()}
         if self.total_updates % c.policy_delay == 0:
             pi = self.actor(obs, goal)
             self.critic.requires_grad_(False)  # the actor's gradient flows through Q1; Q's own weights need none
@@ -166,7 +167,7 @@ class TD3:
             actor_loss.backward()
             self.critic.requires_grad_(True)
             self.actor_optimizer.step()
-            losses["losses/actor_loss"] = actor_loss.item()
+            losses["losses/actor_loss"] = actor_loss.detach()
             with torch.no_grad():
                 for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
                     torch._foreach_lerp_(list(target.parameters()), list(net.parameters()), c.tau)

@@ -202,16 +202,12 @@ def test_td3_learns_a_one_step_goal_reaching_problem():
 def test_td3_update_is_the_textbook_update_up_to_float_rounding():
     # TD3.train (fused Adam, the actor's step through Q1 alone with Q's weights frozen, foreach
     # target averaging) against TD3's update written plainly: the same networks after 6 updates
-    import copy
-
-    import torch.nn.functional as F
+    from tests.td3_reference import TextbookTD3
 
     torch.manual_seed(0)
     config = TD3Config(hidden=(32, 32), target_clip=(-50.0, 0.0))
     agent = TD3(5, 2, 2, config)
-    ref = copy.deepcopy(agent)
-    actor_opt = torch.optim.Adam(ref.actor.parameters(), lr=config.lr_actor)
-    critic_opt = torch.optim.Adam(ref.critic.parameters(), lr=config.lr_critic)
+    textbook = TextbookTD3(agent)
     rng = np.random.default_rng(0)
     for update in range(1, 7):
         batch = {k: torch.as_tensor(rng.normal(size=(64, d)).astype(np.float32))
@@ -220,31 +216,9 @@ def test_td3_update_is_the_textbook_update_up_to_float_rounding():
         torch.manual_seed(update)
         agent.train(batch)
         torch.manual_seed(update)  # the same target-smoothing noise
-        ref.obs_normalizer.update(batch["obs"])
-        ref.goal_normalizer.update(batch["goal"])
-        obs, goal = ref.obs_normalizer(batch["obs"]), ref.goal_normalizer(batch["goal"])
-        next_obs = ref.obs_normalizer(batch["next_obs"])
-        with torch.no_grad():
-            noise = (torch.randn_like(batch["action"]) * config.policy_noise).clamp(-config.noise_clip, config.noise_clip)
-            next_action = (ref.actor_target(next_obs, goal) + noise).clamp(-1, 1)
-            target = (batch["reward"].reshape(-1, 1) + config.gamma * torch.min(*ref.critic_target(next_obs, goal, next_action)))
-            target = target.clamp(*config.target_clip)
-        q1, q2 = ref.critic(obs, goal, batch["action"])
-        critic_opt.zero_grad()
-        (F.mse_loss(q1, target) + F.mse_loss(q2, target)).backward()
-        critic_opt.step()
-        if update % config.policy_delay == 0:
-            pi = ref.actor(obs, goal)
-            actor_loss = -ref.critic(obs, goal, pi)[0].mean() + config.action_l2 * (pi**2).mean()
-            actor_opt.zero_grad()
-            actor_loss.backward()
-            actor_opt.step()
-            with torch.no_grad():
-                for net, tgt in ((ref.actor, ref.actor_target), (ref.critic, ref.critic_target)):
-                    for p, tp in zip(net.parameters(), tgt.parameters()):
-                        tp.mul_(1 - config.tau).add_(config.tau * p)
+        textbook.train(batch)
     for name in ("actor", "critic", "actor_target", "critic_target"):
-        for p, q in zip(getattr(agent, name).parameters(), getattr(ref, name).parameters()):
+        for p, q in zip(getattr(agent, name).parameters(), getattr(textbook.ref, name).parameters(), strict=True):
             torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
     assert all(p.requires_grad for p in agent.critic.parameters()), "the critic trains again after the actor's step"
 

@@ -20,13 +20,13 @@ import yaml
 from cli.main import main
 from harness.run_folder import FolderBusy, RunFolder
 
-GRID = ["--methods", "rig", "replan", "--tasks", "push", "--sims", "pybullet", "--seeds", "0", "--budget", "smoke",
-        "--no-progress"]
+METHODS = ["rig", "replan"]
+GRID = ["--tasks", "push", "--sims", "pybullet", "--seeds", "0", "--budget", "smoke", "--no-progress"]
 RUNS = ["push-pybullet/rig-s0", "push-pybullet/replan-s0"]
 
 
-def _sweep(out, *extra) -> int:
-    return main(["sweep", *GRID, "--out", str(out), *extra])
+def _sweep(out, *extra, methods=METHODS) -> int:
+    return main(["sweep", "--methods", *methods, *GRID, "--out", str(out), *extra])
 
 
 def _table(out) -> list[dict]:
@@ -57,19 +57,20 @@ def test_local_sweep_writes_compare_folders_and_the_sweep_table(local_sweep):
 
 
 @pytest.mark.slow
-def test_ray_executor_trains_the_same_grid_into_the_same_table(local_sweep, tmp_path):
+def test_ray_executor_trains_the_same_run_into_the_same_row(local_sweep, tmp_path):
     import ray  # the `ray` extra, also part of `dev`: this test runs on CI
 
     out = tmp_path / "ray"
     ray.init(num_cpus=2, log_to_driver=False)
-    try:
-        assert _sweep(out, "--executor", "ray") == 0
+    try:  # one of the grid's runs (the cheaper): the executor, not the grid's size, is what differs
+        assert _sweep(out, "--executor", "ray", methods=["rig"]) == 0
     finally:
         ray.shutdown()
-    assert _table(out) == _table(local_sweep)  # success and final distance too: CPU runs are seeded
-    for run in RUNS:  # every evaluation episode, not only the means
-        ours, theirs = (json.loads((folder / run / "eval.json").read_text()) for folder in (out, local_sweep))
-        assert ours["final_distances"] == theirs["final_distances"], run
+    local_rows = [row for row in _table(local_sweep) if row["method"] == "rig"]
+    assert _table(out) == local_rows  # success and final distance too: CPU runs are seeded
+    run = RUNS[0]  # every evaluation episode, not only the means
+    ours, theirs = (json.loads((folder / run / "eval.json").read_text()) for folder in (out, local_sweep))
+    assert ours["final_distances"] == theirs["final_distances"], run
 
 
 @pytest.mark.slow
@@ -132,7 +133,7 @@ def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor, backgroun
     long.write_text(yaml.safe_dump({"budget": {"representation_steps": 1_000_000}}))  # runs until stopped
     out = tmp_path / "grid"
     run = out / "push-pybullet" / "rig-s0"
-    sweep = subprocess.Popen([sys.executable, "-m", "cli.main", "sweep", *GRID[:1], "rig", *GRID[3:],
+    sweep = subprocess.Popen([sys.executable, "-m", "cli.main", "sweep", "--methods", "rig", *GRID,
                               "--out", str(out), "--config", str(long), "--executor", executor],
                              stderr=subprocess.PIPE, text=True, preexec_fn=_ignore_sigint if background else None)
     try:
@@ -163,7 +164,7 @@ def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor, backgroun
 ])
 def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, capsys, extra, message):
     out = tmp_path / "s"
-    assert main(["sweep", *GRID, "--out", str(out), *extra]) == 2
+    assert main(["sweep", "--methods", *METHODS, *GRID, "--out", str(out), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not out.exists()
@@ -171,5 +172,5 @@ def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, capsys, extra, me
 
 def test_ray_executor_without_ray_says_how_to_install_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
-    assert main(["sweep", *GRID, "--out", str(tmp_path / "s"), "--executor", "ray"]) == 2
+    assert main(["sweep", "--methods", *METHODS, *GRID, "--out", str(tmp_path / "s"), "--executor", "ray"]) == 2
     assert "pip install -e '.[ray]'" in capsys.readouterr().err

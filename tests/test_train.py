@@ -58,11 +58,22 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     assert all(0.0 <= r["train/moved_object_share"] <= 1.0 for r in rows)  # push's puck: logged every epoch
     assert result["moved_object_share"] == pytest.approx(np.mean([r["train/moved_object_share"] for r in rows]))
     assert rows[-1]["env_steps"] == 2 * BUDGETS["smoke"].horizon
+    for row in rows:  # each epoch's time by stage, per env step, adding up to its wall-clock
+        stages = {k: v for k, v in row.items() if k.startswith("time/") and k != "time/total_ms"}
+        assert {"time/env_step_ms", "time/render_ms", "time/encode_ms", "time/act_ms", "time/plan_ms",
+                "time/curiosity_ms", "time/her_sample_ms", "time/policy_update_ms", "time/reachability_ms",
+                "time/other_ms"} <= set(stages), sorted(stages)
+        assert row["time/render_ms"] > 0 and row["time/policy_update_ms"] > 0 and row["time/plan_ms"] > 0
+        assert sum(stages.values()) == pytest.approx(row["time/total_ms"])
+    assert "time/evaluation_ms" in rows[-1] and "time/checkpoint_ms" in rows[-1]  # the last epoch evaluates
+    assert result["ms_per_env_step"]["total"] == pytest.approx(np.mean([r["time/total_ms"] for r in rows]))
+    assert result["pre_epochs_s"] > 0
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["sim"] == sim and provenance["versions"]["torch"] and len(provenance["task_file_sha256"]) == 64
     assert provenance["cpu"]["kind"] == machine_kind()  # results repeat bit for bit only on one kind
     table = capsys.readouterr().out
     assert "replan" in table and "push" in table and sim in table
+    assert "ms per env step: " in table  # train prints where the time went
 
     scores = json.loads((out / "diagnose.json").read_text())
     for key in ("robot_iou", "object_iou", "object_cell_hit_rate", "rem_accuracy_heldout", "rem_heldout_positive_rate",
