@@ -69,10 +69,10 @@ def setting():
 def test_td3_update_cycle(benchmark, setting, what):
     agent, textbook, batch = setting
     if what == "gemm_floor":
-        operands = [(torch.randn(m, k), torch.randn(k, n)) for m, k, n in gemm_shapes(CONFIG)]
+        operands = [(torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)) for m, k, n in gemm_shapes(CONFIG)]
 
-        def cycle():
-            return [a @ b for a, b in operands]
+        def cycle():  # into preallocated outputs: the products' arithmetic, not the allocator's page faults
+            return [torch.mm(a, b, out=out) for a, b, out in operands]
     else:
         train = agent.train if what == "ours" else textbook.train
 

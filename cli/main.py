@@ -293,7 +293,7 @@ def cmd_train(args) -> int:
         overrides = {**(overrides or {}), "sim_backend": args.sim_backend}
     config = build_config(args.method, args.task, args.sim, args.seed, args.budget, args.num_envs, overrides)
     out = args.out or str(default_run_folder(config))
-    result = train(config, out, resume=args.resume, progress=not args.no_progress)
+    result = train(config, out, resume=args.resume, progress=not args.no_progress, threads=args.threads)
     print(f"\n{'method':<10} {'task':<12} {'sim':<9} {'seed':>4} {'success':>8} {'final dist (m)':>15} "
           f"{'env steps':>10} {'wall (s)':>9}")
     print(f"{result['method']:<10} {Path(result['task']).stem:<12} {result['sim']:<9} {result['seed']:>4} "
@@ -562,6 +562,9 @@ def _add_train_options(p) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--config", default=None, help="YAML file of config overrides (see harness/config.py)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch threads for the updates (default 1: one run per core; a run alone on the "
+                        "machine can take every core)")
     p.set_defaults(func=cmd_train)
 
 

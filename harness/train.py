@@ -176,7 +176,9 @@ def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunCon
     return config
 
 
-def train(config: RunConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
+def train(config: RunConfig, out: str, resume: bool = False, progress: bool = True, threads: int = 1) -> dict:
+    """Train (or, with ``resume``, continue) the run ``config`` into the folder ``out``; ``threads``
+    torch threads (recorded in provenance.json: results repeat bit for bit at one thread count)."""
     folder = RunFolder(out)
     drm_source = None
     if config.drm_init_from and not folder.has_checkpoint():  # checked before anything is written
@@ -187,16 +189,18 @@ def train(config: RunConfig, out: str, resume: bool = False, progress: bool = Tr
     config = prepare_folder(folder, config, resume)
     try:
         with folder.writer_lock():  # one process writes a run folder at a time
-            return _train(folder, config, progress, drm_source)
+            return _train(folder, config, progress, drm_source, threads)
     except FolderBusy as exc:
         raise RunError(str(exc)) from None
 
 
-def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRMSource | None = None) -> dict:
-    torch.set_num_threads(1)
+def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRMSource | None = None,
+           threads: int = 1) -> dict:
+    torch.set_num_threads(threads)
     scene = task_scene(config)
     spec = env_spec(scene, config)
     record = provenance(resolve_task(config.task), scene, config.seed, config.sim, config.sim_backend)
+    record["torch_threads"] = threads
     if drm_source is not None:
         record["drm_init"] = drm_source.info
     elif config.drm_init_from:  # resumed: the DRM came from the source when the run started

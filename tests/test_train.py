@@ -71,6 +71,7 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
     provenance = json.loads((out / "provenance.json").read_text())
     assert provenance["sim"] == sim and provenance["versions"]["torch"] and len(provenance["task_file_sha256"]) == 64
     assert provenance["cpu"]["kind"] == machine_kind()  # results repeat bit for bit only on one kind
+    assert provenance["torch_threads"] == 1  # --threads' default: one run per core
     table = capsys.readouterr().out
     assert "replan" in table and "push" in table and sim in table
     assert "ms per env step: " in table  # train prints where the time went
