@@ -111,13 +111,13 @@ class LEAPPlanner(CEMPlanner):
     from the previous plan shifted by one subgoal) with LEAP's objective and reprojection.
 
     ``value(z_from, z_to) -> (B,)`` is the TDM's V <= 0 at the planner's tau; CEMPlanner's
-    ``min_of_hops`` takes the weakest segment, ``score`` adds the prior term. ``reproject`` maps
+    ``weakest`` objective takes the weakest segment, ``score`` adds the prior term. ``reproject`` maps
     latents (B, D) onto the VAE's manifold."""
 
     def __init__(self, value, latent_dim: int, config: LEAPConfig, reproject, seed: int = 0):
         planner_config = PlannerConfig(n_subgoals=config.n_subgoals, population=config.population,
                                        elites=config.elites, iterations=config.iterations,
-                                       init_std=config.init_std, min_std=config.min_std, min_of_hops=True)
+                                       init_std=config.init_std, min_std=config.min_std, objective="weakest")
         candidates = config.reproject == "candidates"
         super().__init__(value, latent_dim, planner_config, project=reproject if candidates else None, seed=seed)
         self.prior_weight, self.reproject_mode, self.reproject = config.prior_weight, config.reproject, reproject

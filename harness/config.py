@@ -265,5 +265,10 @@ def config_from_dict(data: dict) -> RunConfig:
     data.setdefault("exploration_object_starts", "task")  # ... and explored from the task's object starts
     data.setdefault("random_action_scheme", "epsilon")  # ... and its random actions were HER's epsilon ones
     data.setdefault("random_action_p", 0.2)
+    planner = data.get("planner")
+    if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
+        planner = dict(planner)
+        planner["objective"] = "weakest" if planner.pop("min_of_hops", False) else "sum"
+        data["planner"] = planner
     budget = Budget(**data.pop("budget"))
     return dataclasses.replace(_replace(base, data, ""), budget=budget)

@@ -1,23 +1,27 @@
 """REPlan's subgoal planner: the cross-entropy method over N subgoal latents (Sec. III-B/C).
 
-The plan z_sg1..z_sgN is scored by the episodic reachability of Eq. 8,
+A plan z_sg1..z_sgN is a chain of N + 1 hops, z_sg0 = z_s0 (the current latent) to z_sgN+1 = z_g
+(the goal), each scored by the reachability R(z_sg_n, z_sg_n+1) in [0, 1] (REM's, Eq. 7). The
+paper scores the chain by the episodic reachability of Eq. 8, the sum of its hops'
+reachabilities, and CEM minimises Eq. 9, L = -||R->||_2.
 
-    R->(z_s0, z_sg1:N, z_g) = sum_{n=0..N} R(z_sg_n, z_sg_n+1),   z_sg0 = z_s0, z_sgN+1 = z_g,
+Read literally, that sum can be gamed: piling every subgoal on the start (or on the goal) makes
+N hops of length zero, each as reachable as a hop can be, and one impossible hop, for a score of
+about N; a real chain beats it only if every hop scores above N/(N+1). The default objective is
+therefore the **log of the chain's reachability product**, sum_n log R(z_sg_n, z_sg_n+1) (each R
+floored at ``LOG_FLOOR``): the chain is completed only if every hop is, and one impossible hop
+makes a plan as bad as a plan can be, wherever the other subgoals lie. ``objective`` (a field of
+PlannerConfig) selects it (``log_product``), the paper's literal ``sum``, or the ``weakest`` hop
+(the minimum, LEAP's form).
 
-and CEM minimises Eq. 9, L = -||R->||_2 (for a scalar sum this is maximising the sum).
-
-Choices where the paper is silent (docs/references.md, hazard 4), each a field of PlannerConfig:
+Other choices where the paper is silent (docs/references.md, hazard 4), each a field of PlannerConfig:
 - candidates are sampled around the current mean and then **projected onto the data manifold**
   (``project``: REPlan snaps each subgoal to its nearest latent among states seen in the replay
   buffer, so subgoals stay valid; None leaves them free);
 - the elite standard deviation is floored at ``min_std`` so the search never collapses early;
 - the current mean is always among the candidates, so a good initial plan is never lost;
 - the plan is warm-started from the previous plan shifted by one subgoal (Algorithm 1 replans the
-  remaining subgoals every t_n steps);
-- a sum of reachabilities can be gamed by piling every subgoal at the start (each pair then looks
-  reachable except the last); ``score`` is therefore computed on the whole chain including the
-  final hop to the goal, and ``min_of_hops`` (off by default, the paper's sum is the default)
-  scores a plan by its weakest hop instead.
+  remaining subgoals every t_n steps).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcore.errors import ConfigError
 from rlcore.registry import config_section
 
 
@@ -48,7 +53,15 @@ class PlannerConfig:
     iterations: int = 10
     init_std: float = 1.0
     min_std: float = 0.05
-    min_of_hops: bool = False
+    objective: str = "log_product"  # one of OBJECTIVES (the module docstring)
+
+    def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
+        if self.objective not in OBJECTIVES:
+            raise ConfigError(f"planner.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+
+
+OBJECTIVES = ("log_product", "sum", "weakest")
+LOG_FLOOR = 1e-6  # log_product: a hop's reachability is floored here, so an impossible hop costs log(1e-6)
 
 
 class CEMPlanner:
@@ -68,14 +81,20 @@ class CEMPlanner:
     def reset(self) -> None:
         self._previous = None
 
-    def score(self, z_start: np.ndarray, plans: np.ndarray, z_goal: np.ndarray) -> np.ndarray:
-        """Episodic reachability (Eq. 8) of each plan; plans: (P, N, D) -> (P,)."""
+    def hops(self, z_start: np.ndarray, plans: np.ndarray, z_goal: np.ndarray) -> np.ndarray:
+        """The reachability of each of the N + 1 hops of each plan; plans: (P, N, D) -> (P, N + 1)."""
         P, N, D = plans.shape
         chain = np.concatenate(
             [np.broadcast_to(z_start, (P, 1, D)), plans, np.broadcast_to(z_goal, (P, 1, D))], axis=1
         )
-        hops = self.reachability(chain[:, :-1].reshape(-1, D), chain[:, 1:].reshape(-1, D)).reshape(P, N + 1)
-        return hops.min(axis=1) if self.config.min_of_hops else hops.sum(axis=1)
+        return self.reachability(chain[:, :-1].reshape(-1, D), chain[:, 1:].reshape(-1, D)).reshape(P, N + 1)
+
+    def score(self, z_start: np.ndarray, plans: np.ndarray, z_goal: np.ndarray) -> np.ndarray:
+        """Each plan's score under ``config.objective`` (higher is better); plans: (P, N, D) -> (P,)."""
+        hops = self.hops(z_start, plans, z_goal)
+        if self.config.objective == "log_product":
+            return np.log(np.clip(hops, LOG_FLOOR, None)).sum(axis=1)
+        return hops.min(axis=1) if self.config.objective == "weakest" else hops.sum(axis=1)
 
     def plan(self, z_start: np.ndarray, z_goal: np.ndarray, n_subgoals: int | None = None) -> np.ndarray:
         """The best (N, D) plan found; N defaults to config.n_subgoals."""

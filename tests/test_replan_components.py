@@ -28,15 +28,50 @@ def _hop_reachability(max_hop: float):
 
 def test_cem_finds_the_evenly_spaced_plan_on_a_synthetic_reachability():
     # start 0, goal 1 on a line, hops reachable up to 0.3: with 3 subgoals the optimum spaces them evenly
-    # (hops of 0.25, each scoring 0.924, 3.70 in all); a plan that piles subgoals at the ends scores ~3.
+    # (hops of 0.25, each scoring 0.924: a chain reachability of 0.924^4 = 0.73)
     start, goal = np.zeros(2), np.array([1.0, 0.0])
     planner = CEMPlanner(_hop_reachability(0.3), 2, PlannerConfig(n_subgoals=3, population=400, elites=40,
                                                                  iterations=15, init_std=0.5), seed=0)
     plan = planner.plan(start, goal)
     chain = np.vstack([start, plan, goal])
     hops = np.linalg.norm(np.diff(chain, axis=0), axis=1)
-    assert planner.score(start, plan[None], goal)[0] > 3.65, f"plan {plan} scores badly"
+    assert np.exp(planner.score(start, plan[None], goal)[0]) > 0.7, f"plan {plan} scores badly"
     assert hops.max() < 0.3, f"some hop of the plan is unreachable: hops {hops}"
+
+
+def _fading_reachability(a, b):
+    """Synthetic REM as a learned one behaves: 1 for a hop of length zero, fading with length, and 0
+    past 0.3."""
+    d = np.linalg.norm(np.asarray(b) - np.asarray(a), axis=-1)
+    return np.exp(-d / 0.25) / (1.0 + np.exp((d - 0.3) / 0.02))
+
+
+@pytest.mark.parametrize("objective", ["log_product", "weakest"])
+def test_the_planner_prefers_a_valid_chain_to_piling_its_subgoals_on_the_start_or_the_goal(objective):
+    # start 0, goal 1, hops possible up to 0.3: three subgoals 0.25 apart are a valid chain (each hop
+    # 0.34 reachable); piling them on the start (or the goal) makes three free hops and one impossible
+    start, goal = np.zeros(2), np.array([1.0, 0.0])
+    chain = np.array([[0.25, 0.0], [0.5, 0.0], [0.75, 0.0]])
+    piles = {"start": np.zeros((3, 2)), "goal": np.tile(goal, (3, 1))}
+    literal = CEMPlanner(_fading_reachability, 2, PlannerConfig(n_subgoals=3, objective="sum"))
+    assert all(literal.score(start, pile[None], goal)[0] > literal.score(start, chain[None], goal)[0]
+               for pile in piles.values()), "the synthetic R should make the paper's literal sum prefer a pile"
+
+    planner = CEMPlanner(_fading_reachability, 2, PlannerConfig(n_subgoals=3, population=400, elites=40,
+                                                               iterations=15, init_std=0.5, objective=objective),
+                         seed=0)
+    for where, pile in piles.items():
+        assert planner.score(start, chain[None], goal)[0] > planner.score(start, pile[None], goal)[0], where
+    plan = planner.plan(start, goal)
+    hops = np.linalg.norm(np.diff(np.vstack([start, plan, goal]), axis=0), axis=1)
+    assert hops.max() < 0.3, f"the plan found is no chain: hops {hops}"
+
+
+def test_an_unknown_planner_objective_is_a_config_error():
+    from rlcore.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="planner.objective must be one of log_product, sum, weakest"):
+        PlannerConfig(objective="mean")
 
 
 def test_cem_goes_around_an_obstacle_the_straight_line_crosses():
@@ -53,7 +88,7 @@ def test_cem_goes_around_an_obstacle_the_straight_line_crosses():
     planner = CEMPlanner(reachability, 2, PlannerConfig(n_subgoals=2, population=500, elites=50, iterations=20,
                                                         init_std=0.4), seed=1)
     plan = planner.plan(start, goal)
-    assert planner.score(start, plan[None], goal)[0] > 2.5, f"no obstacle-free plan found: {plan}"
+    assert planner.hops(start, plan[None], goal).min() > 0.5, f"no obstacle-free plan found: {plan}"
 
 
 def test_cem_keeps_a_floor_under_the_elite_std_and_warm_starts():

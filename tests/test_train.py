@@ -369,3 +369,13 @@ def test_an_env_step_budget_is_overridden_by_its_env_steps_not_its_epochs():
         build_config("td3-her", "push", "pybullet", 0, "quick", overrides={"budget": {"epochs": 20}})
     assert build_config("td3-her", "push", "pybullet", 0, "quick",
                         overrides={"budget": {"env_steps": None, "epochs": 20}}).budget.epochs == 20
+
+
+@pytest.mark.parametrize("min_of_hops, objective", [(False, "sum"), (True, "weakest")])
+def test_a_run_folder_from_before_the_planner_objective_resumes_with_the_score_it_planned_with(min_of_hops,
+                                                                                             objective):
+    saved = yaml.safe_load(config_to_yaml(build_config("replan", "push", "pybullet", 0, "smoke")))
+    del saved["planner"]["objective"]
+    saved["planner"]["min_of_hops"] = min_of_hops  # the option the objective replaced
+    assert config_from_dict(saved).planner.objective == objective
+    assert build_config("replan", "push", "pybullet", 0, "smoke").planner.objective == "log_product"
