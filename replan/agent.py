@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from replan.curiosity import EpisodicCuriosity
+from replan.curiosity import EpisodicCuriosity, bonuses
 from replan.diagnostics import drm_decomposition, replan_diagnostics
 from replan.drm import DRM, decomposition_health, train_drm
 from replan.planner import CEMPlanner, nearest
@@ -223,7 +223,7 @@ class REPlan(PursuesSubgoals, Method):
     def bonus(self, z_next):
         if not self.use_curiosity:
             return np.zeros(len(z_next), dtype=np.float32)
-        return np.array([self._memory(i).bonus(z) for i, z in enumerate(z_next)], dtype=np.float32)
+        return bonuses([self._memory(i) for i in range(len(z_next))], z_next, self.rem.reachability)
 
     def latent_reward(self, achieved, goal):
         return -np.abs(achieved - goal).sum(axis=-1)

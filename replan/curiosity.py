@@ -10,7 +10,8 @@ reset at the start of every episode, as in episodic curiosity (Savinov et al., 2
 ``reset_each_episode=False`` to keep it across episodes.
 
 The bonus is computed once, at collection time, and stored with the transition (it depends on the
-memory's contents then and cannot be recomputed at relabel time).
+memory's contents then and cannot be recomputed at relabel time). ``bonuses`` computes it for N
+environments, each with its own memory, in one reachability call over all their pairs.
 """
 
 from __future__ import annotations
@@ -49,12 +50,14 @@ class EpisodicCuriosity:
 
     def bonus(self, z: np.ndarray) -> float:
         """Eq. 10 for one latent, then the memory update; returns b."""
+        scores = self.reachability(z, self.memory[: self.size]) if self.size else None
+        return self.bonus_from(z, scores)
+
+    def bonus_from(self, z: np.ndarray, scores: np.ndarray | None) -> float:
+        """Eq. 10 for ``z`` given R(z, m) for the memory's entries (None when it is empty), then the
+        memory update; returns b."""
         c = self.config
-        if self.size == 0:
-            b = c.beta
-        else:
-            scores = np.asarray(self.reachability(z, self.memory[: self.size]), dtype=np.float64)
-            b = float(c.beta - c.alpha * scores.max())
+        b = c.beta if scores is None else float(c.beta - c.alpha * np.asarray(scores, dtype=np.float64).max())
         if b > c.novelty_threshold:
             self._remember(z)
         return b
@@ -65,3 +68,18 @@ class EpisodicCuriosity:
             self.size += 1
         elif self.rng.random() < self.config.replace_p:
             self.memory[self.rng.integers(self.config.capacity)] = z
+
+
+def bonuses(memories: list[EpisodicCuriosity], z: np.ndarray,
+            reachability: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
+    """Eq. 10 for N environments at once: ``z[i]`` against ``memories[i]``, every (z_i, m) pair
+    scored in one ``reachability(z_from, z_to)`` call (batched rows), then each memory updated;
+    the same bonuses as ``memories[i].bonus(z[i])`` one at a time."""
+    sizes = [memory.size for memory in memories]
+    scores = [None] * len(memories)
+    if sum(sizes):
+        pairs = reachability(np.repeat(z, sizes, axis=0),
+                             np.concatenate([memory.memory[: memory.size] for memory in memories]))
+        scores = np.split(np.asarray(pairs), np.cumsum(sizes)[:-1])
+    return np.array([memory.bonus_from(z_i, score if size else None)
+                     for memory, z_i, score, size in zip(memories, z, scores, sizes, strict=True)], dtype=np.float32)

@@ -139,6 +139,30 @@ def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
     assert cm.size == 0
 
 
+def test_curiosity_for_n_environments_in_one_call_equals_one_environment_at_a_time():
+    from replan.curiosity import bonuses
+
+    calls = []
+
+    def reach(z_from, z_to):
+        calls.append(len(np.atleast_2d(z_to)))
+        return np.exp(-np.linalg.norm(np.asarray(z_to) - np.asarray(z_from), axis=-1) / 0.5)
+
+    config = CuriosityConfig(capacity=4)
+    one_by_one = [EpisodicCuriosity(reach, 2, config, seed=i) for i in range(3)]
+    batched = [EpisodicCuriosity(reach, 2, config, seed=i) for i in range(3)]
+    rng = np.random.default_rng(0)
+    batched[2].reset()
+    for _ in range(12):  # memories fill at different paces, one stays empty at first, replacement starts
+        z = rng.normal(size=(3, 2)).astype(np.float32)
+        expected = np.array([memory.bonus(z_i) for memory, z_i in zip(one_by_one, z, strict=True)], np.float32)
+        calls.clear()
+        np.testing.assert_allclose(bonuses(batched, z, reach), expected, rtol=1e-6)
+        assert len(calls) <= 1, "one reachability call for all environments"
+        for a, b in zip(one_by_one, batched, strict=True):
+            assert a.size == b.size and np.array_equal(a.memory, b.memory)
+
+
 # --- REM ---------------------------------------------------------------------------------------
 def test_rem_positive_window_scales_with_horizon():
     assert positive_steps_for(500) == 80
