@@ -201,6 +201,7 @@ class LEAP(VAERepresentation, PursuesSubgoals, Method):
         metrics.update(self.relabelled_updates(buffer, rng, lambda batch: self.tdm.train_step(batch, rng),
                                                updates=self.config.tdm.updates_per_epoch, stage="reachability"))
         metrics.update(self.relabelled_updates(buffer, rng, self.td3.train))
+        metrics.update(self.plan_metrics())  # this epoch's plans and subgoals
         return metrics
 
     def diagnose(self, envs, config, images, figures):

@@ -236,6 +236,7 @@ class REPlan(PursuesSubgoals, Method):
         self.pool = np.concatenate([self.pool, trajectories.reshape(-1, self.latent_dim)])[-POOL_CAPACITY:]
         metrics = self._train_subgoal_metric(buffer, trajectories, rng)
         metrics.update(self.relabelled_updates(buffer, rng, self.td3.train))
+        metrics.update(self.plan_metrics())  # this epoch's plans and subgoals
         return metrics
 
     def diagnose(self, envs, config, images, figures):

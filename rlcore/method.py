@@ -181,13 +181,65 @@ class PursuesTheGoal:
 class PursuesSubgoals:
     """Acting with a planner (REPlan, LEAP): at the start of each of the N+1 segments of
     ``self.segment`` steps the policy's goal becomes the first subgoal of a fresh plan
-    (``self.subgoal_plan(i, z, remaining)``), the last segment's the goal itself (Algorithm 1)."""
+    (``self.subgoal_plan(i, z, remaining)``), the last segment's the goal itself (Algorithm 1).
+
+    Over the training episodes it also counts how the plans serve the policy (``plan_metrics``,
+    logged each epoch; distances are Euclidean in the planner's latent):
+    - ``charts/trivial_plan_share``: plans whose every subgoal lies within ``NEAR_SHARE`` of the
+      start-goal distance of the start, or every one as near the goal (the piles a planner makes
+      when it games its score);
+    - ``charts/subgoals_reached_share``: subgoal segments in which the latent came within
+      ``NEAR_SHARE`` of the hop's length (its distance at the segment's start) of the subgoal.
+    """
+
+    NEAR_SHARE = 0.2
 
     def act(self, z, t, explore, rng):
+        if explore:
+            self._follow_subgoals(z, t)
         if t % self.segment == 0:
             remaining = self.n_subgoals - t // self.segment
             with self.timer.stage("plan"):
                 for i in range(len(z)):
-                    self._current[i] = self.subgoal_plan(i, z[i], remaining)[0] if remaining > 0 else self._goal[i]
+                    plan = self.subgoal_plan(i, z[i], remaining) if remaining > 0 else None
+                    self._current[i] = plan[0] if plan is not None else self._goal[i]
+                    if explore and plan is not None:
+                        self._count_plan(z[i], plan, self._goal[i])
+            if explore:
+                self._hop = np.where(remaining > 0, np.linalg.norm(self._current - z, axis=-1), np.nan)
+                self._closest = np.full(len(z), np.inf)
         action = self.td3.select_action(z, self._current, rng if explore else None)
         return action, self._current.copy()
+
+    def _count_plan(self, z, plan, goal) -> None:
+        span = float(np.linalg.norm(goal - z))
+        if span <= 0:
+            return
+        near = self.NEAR_SHARE * span
+        piled = (np.linalg.norm(plan - z, axis=-1) <= near).all() or (np.linalg.norm(plan - goal, axis=-1) <= near).all()
+        self._plan_counts["plans"] += 1
+        self._plan_counts["trivial"] += int(piled)
+
+    def _follow_subgoals(self, z, t) -> None:
+        """Track how near each environment comes to its subgoal; at a segment's end, count it."""
+        if t == 0 or not hasattr(self, "_hop"):
+            return
+        self._closest = np.minimum(self._closest, np.linalg.norm(self._current - z, axis=-1))
+        if t % self.segment == 0:
+            pursued = ~np.isnan(self._hop)
+            self._plan_counts["subgoals"] += int(pursued.sum())
+            self._plan_counts["reached"] += int((self._closest[pursued] <= self.NEAR_SHARE * self._hop[pursued]).sum())
+
+    @functools.cached_property
+    def _plan_counts(self) -> dict[str, int]:
+        return dict.fromkeys(("plans", "trivial", "subgoals", "reached"), 0)
+
+    def plan_metrics(self) -> dict[str, float]:
+        """The shares since the last call (training episodes only), then start counting again."""
+        counts, metrics = self._plan_counts, {}
+        if counts["plans"]:
+            metrics["charts/trivial_plan_share"] = counts["trivial"] / counts["plans"]
+        if counts["subgoals"]:
+            metrics["charts/subgoals_reached_share"] = counts["reached"] / counts["subgoals"]
+        del self._plan_counts  # counting starts again
+        return metrics

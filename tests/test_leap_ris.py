@@ -59,7 +59,8 @@ def test_leap_and_ris_smoke_runs_train_and_evaluate(tmp_path, method, sim, capsy
     assert scores["reconstruction_mse"] > 0 and scores["policy_episodes"] == 1
     if method == "leap":
         assert config["vae"]["latent_dim"] == 16 and config["leap"]["population"] == 1000
-        assert {"losses/tdm_qf1_loss", "losses/qf1_loss", "charts/leap_plan_min_value"} <= set(rows[-1])
+        assert {"losses/tdm_qf1_loss", "losses/qf1_loss", "charts/leap_plan_min_value", "charts/trivial_plan_share",
+                "charts/subgoals_reached_share"} <= set(rows[-1])
         assert (out / "figures" / "leap_subgoals.png").is_file()
     else:
         assert config["vae"]["latent_dim"] == 4 and config["ris"]["alpha"] == 0.1

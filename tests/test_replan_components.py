@@ -118,6 +118,37 @@ def test_cem_projects_candidates_onto_the_data_manifold():
     assert all(any(np.allclose(p, m) for m in manifold) for p in plan), f"subgoal left the manifold: {plan}"
 
 
+def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_episodes():
+    from rlcore.method import PursuesSubgoals
+    from rlcore.stage_timer import StageTimer
+
+    class Planner(PursuesSubgoals):  # two segments of 2 steps: one subgoal, then the goal
+        segment, n_subgoals, timer = 2, 1, StageTimer()
+
+        def __init__(self, plans):
+            self.plans = plans
+            self.td3 = type("Policy", (), {"select_action": lambda _, z, g, rng: np.zeros((len(z), 2))})()
+
+        def start_episodes(self, z, z_goal):
+            self._goal, self._current = z_goal.copy(), z_goal.copy()
+
+        def subgoal_plan(self, i, z, remaining):
+            return self.plans[i][None]
+
+    goal = np.array([[1.0, 0.0], [1.0, 0.0]])
+    # env 0 plans a real subgoal (0.5, 0) and reaches it; env 1 piles its subgoal on the start, and
+    # its latent wanders off it, so that subgoal counts as not reached
+    method = Planner(np.array([[0.5, 0.0], [0.05, 0.0]]))
+    path = {0: [[0.0, 0.0], [0.0, 0.0]], 1: [[0.3, 0.0], [0.0, 0.5]], 2: [[0.48, 0.0], [0.0, 0.6]],
+            3: [[0.8, 0.0], [0.0, 0.7]]}
+    for explore in (True, False):  # an evaluation episode counts for nothing
+        method.start_episodes(np.array(path[0]), goal)
+        for t in range(4):
+            method.act(np.array(path[t]), t, explore, np.random.default_rng(0))
+    assert method.plan_metrics() == {"charts/trivial_plan_share": 0.5, "charts/subgoals_reached_share": 0.5}
+    assert method.plan_metrics() == {}  # counting starts again
+
+
 # --- curiosity ---------------------------------------------------------------------------------
 def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
     def reach(z, memory):

@@ -66,6 +66,8 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
         assert row["time/render_ms"] > 0 and row["time/policy_update_ms"] > 0 and row["time/plan_ms"] > 0
         assert sum(stages.values()) == pytest.approx(row["time/total_ms"])
     assert "time/evaluation_ms" in rows[-1] and "time/checkpoint_ms" in rows[-1]  # the last epoch evaluates
+    for key in ("charts/trivial_plan_share", "charts/subgoals_reached_share"):  # how the plans served the policy
+        assert all(0.0 <= r[key] <= 1.0 for r in rows), key
     assert result["ms_per_env_step"]["total"] == pytest.approx(np.mean([r["time/total_ms"] for r in rows]))
     assert result["pre_epochs_s"] > 0
     provenance = json.loads((out / "provenance.json").read_text())
