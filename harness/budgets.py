@@ -60,7 +60,7 @@ class Budget:
 
 
 BUDGETS: dict[str, Budget] = {
-    "smoke": Budget("smoke", exploration_episodes=2, representation_steps=20, representation_batch=8,
+    "smoke": Budget("smoke", exploration_episodes=2, representation_steps=10, representation_batch=8,
                     epochs=2, episodes_per_epoch=1, random_epochs=1, policy_updates_per_epoch=20,
                     rem_steps_per_epoch=10, batch_size=64, eval_goals=2, eval_every=2, horizon=40,
                     diagnose_episodes=2, diagnose_grid=4),

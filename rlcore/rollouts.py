@@ -6,8 +6,8 @@ an action and the goal it pursues (a subgoal for the planning methods), and comp
 intrinsic bonus; with ``explore`` the run's random actions replace a share of the policy's
 (``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
 ``random_actions`` replaces all of them (the warm-up epochs). Its stages are timed on the
-method's ``timer`` (``env_reset``, ``env_step`` less the env's own ``render``, ``encode``,
-``act``, ``curiosity``).
+method's ``timer`` (``env_reset``, ``env_step`` less the env's own ``render``, read from the
+GoalEnv's ``render_seconds`` counter once per batch of episodes, ``encode``, ``act``, ``curiosity``).
 """
 
 from __future__ import annotations
@@ -38,9 +38,12 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
                  random_action_p: float, rng: np.random.Generator, record: bool = False,
                  random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)) -> Episodes:
     timer = method.timer
+    rendered = render_seconds(envs)
     with timer.stage("env_reset"):
         obs, reset_info = envs.reset(seed=seeds)
         goal_observations = np.stack(envs.get_attr("goal_observation"))  # the goal image, or the goal's state
+    rendered, before = render_seconds(envs), rendered
+    timer.move("env_reset", "render", rendered - before)
     with timer.stage("encode"):
         z, z_goal = method.encode(obs["observation"]), method.encode(goal_observations)
     with timer.stage("act"):
@@ -60,7 +63,6 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
                 action = randomise(action)
         with timer.stage("env_step"):
             obs, _, _, _, info = envs.step(action)
-            timer.add_nested("render", render_seconds(envs, info))
         achieved.append(obs["achieved_goal"])
         with timer.stage("encode"):
             z = method.encode(obs["observation"])
@@ -71,6 +73,7 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
         goals.append(goal)
         if record:
             frames.append(np.concatenate([obs["observation"][0], goal_observations[0]], axis=1))
+    timer.move("env_step", "render", render_seconds(envs) - rendered)
     return Episodes(
         latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),
         bonus=np.stack(bonus, 1), success=np.asarray(info["is_success"], dtype=bool),
@@ -80,8 +83,8 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
     )
 
 
-def render_seconds(envs, info: dict) -> float:
-    """Seconds of a vector step the main process waited on rendering (the GoalEnv's ``render_s``):
-    all rows' in one process (``SyncVectorEnv``), one row's worth with the rows in parallel workers."""
-    seconds = np.asarray(info.get("render_s", 0.0), dtype=np.float64)
+def render_seconds(envs) -> float:
+    """The seconds the main process has waited on rendering (the GoalEnvs' ``render_seconds``): all
+    rows' in one process (``SyncVectorEnv``), one row's worth with the rows in parallel workers."""
+    seconds = np.asarray(envs.get_attr("render_seconds"), dtype=np.float64)
     return float(seconds.sum() if isinstance(envs, gym.vector.SyncVectorEnv) else seconds.mean())

@@ -5,8 +5,8 @@ epoch add up to its wall-clock.
 The harness gives a run one :class:`StageTimer` (``Method.timer``); the episode loop and the
 methods wrap their work in ``with timer.stage(name):``. The harness turns each epoch's seconds
 into milliseconds per env step (``time/<stage>_ms`` in ``metrics.jsonl`` and TensorBoard);
-whatever no stage claims is ``other``. A stage timed in another process (the env's render, in
-a worker) is added with :meth:`StageTimer.add_nested`: it is moved out of the enclosing stage.
+whatever no stage claims is ``other``. Time measured elsewhere (the env's render, counted by the
+env itself) is moved out of the stage that contained it with :meth:`StageTimer.move`.
 """
 
 from __future__ import annotations
@@ -43,14 +43,13 @@ class StageTimer:
             if self._open:
                 self._open[-1][2] += elapsed
 
-    def add_nested(self, name: str, seconds: float) -> None:
-        """``seconds`` of stage ``name`` spent inside the stage open now (e.g. the env's render
-        inside ``env_step``): counted as ``name``, no longer as the enclosing stage."""
-        if self._absorbing:
+    def move(self, source: str, target: str, seconds: float) -> None:
+        """Count ``seconds`` already timed as ``source`` as ``target`` instead (e.g. the env's render,
+        measured by the env, out of ``env_step``); nothing inside an absorbing stage."""
+        if self._absorbing or seconds <= 0:
             return
-        self._seconds[name] += seconds
-        if self._open:
-            self._open[-1][2] += seconds
+        self._seconds[source] -= seconds
+        self._seconds[target] += seconds
 
     def take(self) -> dict[str, float]:
         """The seconds per stage since the last ``take``, and start again from zero."""

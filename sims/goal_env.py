@@ -18,8 +18,10 @@
   Success: every goal target within ``success_radius`` of its goal in the plane (and, for ``xyz``
   goals, within ``z_tolerance`` in height). Time limits truncate, never terminate.
 - ``info``: ``is_success``, ``object_goal_distance`` (the largest planar distance of a goal
-  target to its goal), ``elapsed_steps`` and ``render_s``, the seconds the observation's camera
-  image took (0 with ``obs_mode="state"``), so a training loop can tell rendering from physics.
+  target to its goal) and ``elapsed_steps``; deterministic, as Gymnasium's checker requires.
+  ``render_seconds`` counts the seconds the observations' camera images have taken since the
+  environment was made (0 with ``obs_mode="state"``), so a training loop can tell rendering from
+  physics (it reads the counter, through ``get_attr`` in worker processes, once per batch of episodes).
 - ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator),
   ``object_starts`` (``"task"``, or ``"start_or_goal"``: objects may also start in their goal
   region; ``sims/sampling.py``) and ``goal_start_probability`` (how often they do; 0.5).
@@ -201,7 +203,7 @@ class ReplanGoalEnv(gym.Env):
         self._ee_target = np.zeros(3)
         self._gripper_open = scene.robot.gripper == "open"
         self._elapsed = 0
-        self._render_s = 0.0
+        self.render_seconds = 0.0  # the observations' camera images since the env was made
         self._ik_cache: dict[tuple, np.ndarray] = {}
         self._q_command = self._q_rest.copy()
 
@@ -373,7 +375,6 @@ class ReplanGoalEnv(gym.Env):
             "is_success": bool(self.goal_reached(obs["achieved_goal"], obs["desired_goal"])),
             "object_goal_distance": float(np.max(planar)),
             "elapsed_steps": self._elapsed,
-            "render_s": self._render_s,  # seconds this observation's camera image took (0 for the state)
         }
 
     # -- observations ---------------------------------------------------------------------------
@@ -386,9 +387,9 @@ class ReplanGoalEnv(gym.Env):
         if self.obs_mode == "rgb":
             started = time.perf_counter()
             observation = self.render_rgb()
-            self._render_s = time.perf_counter() - started
+            self.render_seconds += time.perf_counter() - started
         else:
-            observation, self._render_s = self.state_vector(), 0.0
+            observation = self.state_vector()
         return {
             "observation": observation,
             "achieved_goal": self.achieved_goal(),

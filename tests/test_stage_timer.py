@@ -23,8 +23,8 @@ def test_a_nested_stage_is_not_counted_in_the_stage_around_it():
         clock.now += 1.0
         with timer.stage("encode"):
             clock.now += 2.0
-        timer.add_nested("render", 0.25)  # measured elsewhere (the env), inside env_step
         clock.now += 0.5
+    timer.move("env_step", "render", 0.25)  # measured elsewhere (by the env), inside env_step
     with timer.stage("encode"):
         clock.now += 1.0
     assert timer.take() == {"env_step": pytest.approx(1.25), "encode": 3.0, "render": 0.25}
@@ -37,7 +37,7 @@ def test_an_absorbing_stage_keeps_what_runs_inside_it():
     with timer.stage("evaluation", absorb=True):
         with timer.stage("env_step"):
             clock.now += 3.0
-            timer.add_nested("render", 1.0)
+        timer.move("env_step", "render", 1.0)
     with timer.stage("env_step"):  # absorbing ends with its stage
         clock.now += 1.0
     assert timer.take() == {"evaluation": 3.0, "env_step": 1.0}

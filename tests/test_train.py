@@ -201,7 +201,7 @@ def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch)
     assert [json.loads(line)["epoch"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [1, 2]
 
 
-@pytest.mark.filterwarnings("ignore:DRM found no object")  # a smoke DRM: 20 steps find nothing
+@pytest.mark.filterwarnings("ignore:DRM found no object")  # a smoke DRM: 10 steps find nothing
 def test_a_drm_restarted_for_having_found_no_object_gets_the_whole_representation_budget_again(tmp_path, monkeypatch,
                                                                                            capsys):
     """drm.restarts: no object found at drm.restart_check_step (here never: no cluster can lie far
@@ -254,7 +254,7 @@ def test_paper_budget_follows_the_paper():
     ({"td3": {"lr_actor": "fast"}}, "config key 'td3.lr_actor' takes a float"),
     ({"curiosity_enabled": 1}, "takes true or false"),
     ({"drm": {"restarts": -1}}, "drm.restarts must be >= 0"),
-    ({"drm": {"restarts": 1, "restart_check_step": 21}}, "past the smoke budget's 20 DRM steps"),
+    ({"drm": {"restarts": 1, "restart_check_step": 11}}, "past the smoke budget's 10 DRM steps"),
     ({"random_action_scheme": "ou"}, "random_action_scheme must be one of epsilon, sticky"),
     ({"random_action_hold": [6, 3]}, "random_action_hold takes \\[low, high\\] steps"),
     ({"random_action_p": 1.5}, "random_action_p must be between 0 and 1"),
