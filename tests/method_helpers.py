@@ -38,7 +38,8 @@ def squares(n: int, seed: int, size: int = 64) -> np.ndarray:
 class FakeEnvs:
     """The vector-env surface ``run_episodes`` uses: images that change every step, one goal image
     (the goal observation of an image env), a puck that never moves (the achieved goal), and the
-    GoalEnv's info (success and object-goal distance) from ``reset`` and ``step``."""
+    GoalEnv's info (success and object-goal distance) from ``reset`` and ``step``, and its render
+    time counter (nothing rendered)."""
 
     def __init__(self, n: int, horizon: int):
         self.n, self.horizon, self.t = n, horizon, 0
@@ -56,8 +57,8 @@ class FakeEnvs:
         return self._obs(), self._info()
 
     def get_attr(self, name):
-        assert name in ("goal_image", "goal_observation")
-        return [squares(1, seed=3)[0]] * self.n
+        assert name in ("goal_image", "goal_observation", "render_seconds")
+        return [0.0] * self.n if name == "render_seconds" else [squares(1, seed=3)[0]] * self.n
 
     def step(self, action):
         self.t += 1
