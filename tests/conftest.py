@@ -36,6 +36,20 @@ def fresh_env():
         env.close()
 
 
+# The heaviest test files first (their seconds in a `pytest --durations=0` run on 2 cores: 285 s for
+# test_ablations.py down to 33 s for test_compare.py), so that pytest-xdist's loadfile scheduling
+# (with --no-loadscope-reorder, pyproject.toml: by default it orders files by their number of tests)
+# hands them out before the light ones and the two workers finish together. Unlisted files follow.
+HEAVY_FIRST = ("test_ablations.py", "test_sweep.py", "test_transfer.py", "test_train.py", "test_leap_ris.py",
+               "test_goal_env.py", "test_regression_golden.py", "test_baselines.py", "test_drgrl.py",
+               "test_drm_warm_start.py", "test_cli.py", "test_vector.py", "test_true_state.py", "test_compare.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its own order
+
+
 def pytest_configure(config):
     # third-party noise, not the project's: ManiSkill's tensors on NumPy 2, and gymnasium's checker
     # pointing out that unbounded goal spaces (Gymnasium-Robotics style) are unbounded
