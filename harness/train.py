@@ -276,15 +276,16 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
         folder.close()
     result.update({"method": config.method, "task": config.task, "sim": config.sim, "seed": config.seed,
                    "budget": budget.name, "env_steps": state["env_steps"], "epochs": state["epoch"],
-                   "wall_s": time.monotonic() - started, "representation": state.get("representation", {}),
-                   "ms_per_env_step": run_breakdown(folder.metrics())})
+                   "wall_s": time.monotonic() - started, "representation": state.get("representation", {})})
+    rows = folder.metrics()
+    result["ms_per_env_step"] = run_breakdown(rows)
     if "pre_epochs_s" in state:  # runs from before the timings lack it
         result["pre_epochs_s"] = state["pre_epochs_s"]
-    moved = [r["train/moved_object_share"] for r in folder.metrics() if "train/moved_object_share" in r]
+    moved = [r["train/moved_object_share"] for r in rows if "train/moved_object_share" in r]
     if moved:  # over all the run's exploring episodes, the warm-up's random ones included
         result["moved_object_share"] = float(np.mean(moved))
     write_json(folder.path / EVAL, result)
-    learning_curve(folder.metrics(), folder.figures / "learning_curve.png",
+    learning_curve(rows, folder.figures / "learning_curve.png",
                    f"{config.method} on {config.task} ({config.sim})")
     write_diagnostics(method, config, scene, folder, images)
     return result

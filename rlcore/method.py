@@ -222,7 +222,7 @@ class PursuesSubgoals:
 
     def _follow_subgoals(self, z, t) -> None:
         """Track how near each environment comes to its subgoal; at a segment's end, count it."""
-        if t == 0 or not hasattr(self, "_hop"):
+        if t == 0:  # an episode's first plan (below) starts the tracking
             return
         self._closest = np.minimum(self._closest, np.linalg.norm(self._current - z, axis=-1))
         if t % self.segment == 0:

@@ -84,7 +84,7 @@ def run_breakdown(rows: list[dict]) -> dict[str, float]:
 
 
 def format_breakdown(breakdown: dict[str, float]) -> str:
-    """``30.1 ms per env step: td3_update 15.2, her_sample 2.0, ...`` (largest first)."""
+    """``TOTAL ms per env step: policy_update MS, env_step MS, ...`` (largest first)."""
     stages = sorted(((k, v) for k, v in breakdown.items() if k != "total"), key=lambda kv: -kv[1])
     parts = ", ".join(f"{name} {ms:.1f}" for name, ms in stages)
     return f"{breakdown.get('total', 0.0):.1f} ms per env step: {parts}"

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from harness.methods import METHOD_INFO
-from harness.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION
+from harness.run_folder import CONFIG, EVAL, METRICS, PROVENANCE, REPRESENTATION, RunFolder
 from rlcore.stage_timer import run_breakdown
 from sims.sampling import GOAL_START_PROBABILITY
 from studies.tables import csv_table, markdown_table
@@ -93,10 +93,9 @@ def load_run(folder: str | Path) -> dict[str, dict]:
     if "drm/restarts" in representation:  # drm.restarts: fresh draws made (replan/drm.py)
         result["drm_restarts"] = representation["drm/restarts"]
     result["wall_min"] = result["wall_s"] / 60
-    if (path / METRICS).is_file():  # the RL epochs' time per env step (rlcore/stage_timer.py)
-        timed = run_breakdown([json.loads(line) for line in (path / METRICS).read_text().splitlines() if line.strip()])
-        if "total" in timed:
-            result["ms_per_step"] = timed["total"]
+    timed = run_breakdown(RunFolder(path).metrics())  # the RL epochs' time per env step (rlcore/stage_timer.py)
+    if "total" in timed:
+        result["ms_per_step"] = timed["total"]
     diagnose = json.loads((path / "diagnose.json").read_text()) if (path / "diagnose.json").is_file() else {}
     if "object_distance_spearman" in diagnose or "robot_distance_spearman" in diagnose:
         diagnose["spearman"] = "/".join(f"{diagnose[k]:.2f}" if k in diagnose else "-"
