@@ -103,9 +103,10 @@ def last_rem_episodes(run: str, method, config, scene, n: int) -> np.ndarray:
     return buffer.latest_observations(n)
 
 
-def fresh_rem(dim: int, horizon: int, rem_config, train: np.ndarray, steps: int, seed: int) -> REM:
+def fresh_rem(dim: int, horizon: int, rem_config, k: int, train: np.ndarray, steps: int, seed: int) -> REM:
+    """A new REM with the run's config and its k, trained ``steps`` steps on ``train``."""
     torch.manual_seed(seed)
-    rem = REM(dim, horizon, rem_config)
+    rem = REM(dim, horizon, dataclasses.replace(rem_config, positive_steps=k))
     rng = np.random.default_rng(seed)
     for _ in range(steps):
         rem.train_step(train, rng)
@@ -166,9 +167,9 @@ def main() -> None:
               "steps": steps, "seed": args.seed, "object_moved_m_mean": round(float(moved.mean()), 4),
               "episodes_object_moved_over_1cm": int((moved > 0.01).sum())}
     rems = {"run": method.rem,
-            "window": fresh_rem(latents.shape[-1], scene.horizon, config.rem, window, steps, args.seed),
-            "latent": fresh_rem(latents.shape[-1], scene.horizon, config.rem, latents[:split], steps, args.seed),
-            "state": fresh_rem(states.shape[-1], scene.horizon, config.rem, standardised[:split], steps, args.seed)}
+            "window": fresh_rem(latents.shape[-1], scene.horizon, config.rem, method.rem.k, window, steps, args.seed),
+            "latent": fresh_rem(latents.shape[-1], scene.horizon, config.rem, method.rem.k, latents[:split], steps, args.seed),
+            "state": fresh_rem(states.shape[-1], scene.horizon, config.rem, method.rem.k, standardised[:split], steps, args.seed)}
     trained_on = {"run": last_trained_on, "window": window, "latent": latents[:split], "state": standardised[:split]}
     held_out = {name: latents[split:] for name in ("run", "window", "latent")} | {"state": standardised[split:]}
     for name, rem in rems.items():

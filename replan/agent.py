@@ -21,7 +21,8 @@
   same order (Fig. 5's rank correlations do not change). When DRM
   found no object, the object part (cells that are off) keeps multiplier 1: scaling it to unit
   distance would turn noise into half the reward.
-- REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen.
+- REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen;
+  its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``).
 
 Choices where the paper is silent: the seen-state pool (manifold and generated goals) keeps the
 exploration latents plus a ring of the most recent collected latents (``POOL_CAPACITY``); REM
@@ -72,13 +73,13 @@ class REPlan(PursuesSubgoals, Method):
     def __init__(self, config: RunConfig, spec: EnvSpec, seed: int):
         self.config, self.spec = config, spec
         torch.manual_seed(seed)
+        self.n_subgoals = config.planner.n_subgoals
+        self.segment = max(1, spec.horizon // (self.n_subgoals + 1))
         self._init_representation()
         self.rem = self._make_rem()
         self.td3 = TD3(self.latent_dim, self.latent_dim, spec.action_dim, config.td3)
         self.pool = np.zeros((0, self.latent_dim), dtype=np.float32)
         self.rng = np.random.default_rng(seed)
-        self.n_subgoals = config.planner.n_subgoals
-        self.segment = max(1, spec.horizon // (self.n_subgoals + 1))
         self.use_curiosity = config.curiosity_enabled
         self._planners: list[CEMPlanner] = []
         self._memories: list[EpisodicCuriosity] = []
@@ -94,7 +95,7 @@ class REPlan(PursuesSubgoals, Method):
         self.latent_dim = self.config.drm.z_ro_mask + 2 * self.spec.n_objects
 
     def _make_rem(self) -> REM | None:
-        return REM(self.latent_dim, self.spec.horizon, self.config.rem)
+        return REM(self.latent_dim, self.spec.horizon, self.config.rem, segment=self.segment)
 
     def _subgoal_reachability(self, z_from: np.ndarray, z_to: np.ndarray) -> np.ndarray:
         """The planner's metric (Eq. 8's R): REM's reachability."""

@@ -9,9 +9,15 @@ apart; pairs in between are left unlabelled (as in episodic curiosity). DRM is f
 trains: REM only ever sees latents, never images.
 
 Choices where the paper is silent:
-- k = 80 at the paper's 500-step horizon, scaled with the task's horizon (k = 0.16 T);
+- k is **one planning segment**, t_n = T/(N+1) steps (``positive_steps_for``): the planner asks
+  the policy to make each hop in one segment, so a hop the policy can make in one segment is what
+  REM must call reachable. The paper gives k = 80 at T = 500 and leaves N to the task; 80 is
+  about one segment at N = 5 (t_n = 83). A k shorter than the segment labels a one-segment hop
+  unlabelled or unreachable. ``positive_steps`` sets k outright; without a segment (a REM outside
+  a planner) k is the paper's 0.16 T;
 - ``negative_factor = 2`` (the episodic-curiosity reference uses 5 at longer horizons, which at
-  T = 500, k = 80 would leave almost no negatives);
+  T = 500, k = 80 would leave almost no negatives); k is capped so that negatives, more than
+  ``negative_factor * k`` steps apart, still fit in a T-step episode;
 - the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
 - batches are balanced: half positives, half negatives.
 
@@ -42,14 +48,18 @@ class REMConfig:
     hidden: int = 256
     lr: float = 1e-3
     batch_size: int = 256
-    positive_steps: int | None = None  # None: 80 * horizon / 500
+    positive_steps: int | None = None  # None: one planning segment (positive_steps_for)
     negative_factor: float = 2.0
 
 
-def positive_steps_for(horizon: int, config: REMConfig = REMConfig()) -> int:
+def positive_steps_for(horizon: int, segment: int | None = None, config: REMConfig = REMConfig()) -> int:
+    """k: ``config.positive_steps`` if set, else the planning segment ``segment`` (t_n), else the
+    paper's 80 steps in 500 scaled to ``horizon``; at most what leaves room for negatives (pairs
+    more than ``negative_factor * k`` steps apart) in a ``horizon``-step episode."""
     if config.positive_steps is not None:
         return config.positive_steps
-    return max(1, round(PAPER_POSITIVE_STEPS * horizon / PAPER_HORIZON))
+    k = segment if segment is not None else round(PAPER_POSITIVE_STEPS * horizon / PAPER_HORIZON)
+    return max(1, min(k, int((horizon - 1) // config.negative_factor)))
 
 
 class ReachabilityNet(nn.Module):
@@ -89,9 +99,11 @@ def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: floa
 
 
 class REM:
-    def __init__(self, latent_dim: int, horizon: int, config: REMConfig = REMConfig(), device="cpu"):
+    def __init__(self, latent_dim: int, horizon: int, config: REMConfig = REMConfig(), device="cpu",
+                 segment: int | None = None):
+        """``segment``: the planner's t_n, the steps the policy is given for one hop (k's default)."""
         self.config, self.device = config, torch.device(device)
-        self.k = positive_steps_for(horizon, config)
+        self.k = positive_steps_for(horizon, segment, config)
         self.net = ReachabilityNet(latent_dim, config.hidden).to(self.device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
 

@@ -8,10 +8,13 @@ import numpy as np
 import pytest
 import torch
 
+from harness.config import RunConfig
+from harness.train import make_method
 from replan.curiosity import CuriosityConfig, EpisodicCuriosity
 from replan.planner import CEMPlanner, PlannerConfig
 from replan.rem import REM, REMConfig, positive_steps_for, sample_pairs
 from rlcore.her import HERConfig, HERReplayBuffer
+from rlcore.method import EnvSpec
 from rlcore.td3 import TD3, TD3Config
 
 
@@ -195,10 +198,22 @@ def test_curiosity_for_n_environments_in_one_call_equals_one_environment_at_a_ti
 
 
 # --- REM ---------------------------------------------------------------------------------------
-def test_rem_positive_window_scales_with_horizon():
-    assert positive_steps_for(500) == 80
-    assert positive_steps_for(100) == 16
-    assert positive_steps_for(100, REMConfig(positive_steps=7)) == 7
+def test_rem_positives_span_one_planning_segment():
+    assert positive_steps_for(100, segment=25) == 25  # push, N = 3: t_n = 100 / 4
+    assert positive_steps_for(200, segment=50) == 50  # pusher_1
+    assert positive_steps_for(100, segment=50) == 49  # N = 1: capped so negatives (> 2k apart) still fit
+    assert positive_steps_for(500) == 80 and positive_steps_for(100) == 16  # no planner: the paper's 0.16 T
+    assert positive_steps_for(100, segment=25, config=REMConfig(positive_steps=7)) == 7
+    for horizon, segment in ((100, 50), (100, 100), (40, 20)):  # negatives exist whatever the segment
+        k = positive_steps_for(horizon, segment)
+        sample_pairs(np.zeros((2, horizon + 1, 1), dtype=np.float32), 8, k, REMConfig().negative_factor,
+                     np.random.default_rng(0))
+
+
+def test_replan_rem_labels_one_segment_as_reachable():
+    spec = EnvSpec(image_size=64, action_dim=2, horizon=100, n_objects=1)
+    method = make_method(RunConfig(method="replan"), spec)
+    assert method.rem.k == method.segment == 25  # N = 3: t_n = 100 / 4
 
 
 def test_rem_pairs_are_labelled_by_their_step_distance():
