@@ -98,7 +98,8 @@ def rollouts(method, envs: TrueStateRecorder, config, episodes: int, seed: int):
 
 def last_rem_episodes(run: str, method, config, scene, n: int) -> np.ndarray:
     """The newest ``n`` latent trajectories of the run's checkpointed replay buffer."""
-    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.latent_dim, scene.action_dim, config.her)
+    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
+                             achieved_dim=method.latent_dim)
     buffer.load_state_dict(RunFolder(run).load_checkpoint()["buffer"])
     return buffer.latest_observations(n)
 

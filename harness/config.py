@@ -42,6 +42,7 @@ __all__ = ["BUDGETS", "METHODS", "Budget", "ConfigError", "RunConfig", "build_co
 
 
 LATENT_SCALINGS = ("parts", "none")  # RunConfig.latent_scaling
+FINAL_GOAL_REWARDS = ("objects", "latent")  # RunConfig.final_goal_reward
 # the fields Budget.for_horizon derives, and the env-step field that sets each
 ENV_STEP_DERIVED = {"epochs": "budget.env_steps", "policy_updates_per_epoch": "budget.updates_per_env_step",
                     "eval_every": "budget.eval_every_env_steps", "random_epochs": "budget.random_env_steps"}
@@ -90,6 +91,11 @@ class RunSettings:
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
     # states; "none" is the paper's raw latent, whose robot part outweighs the object's many times
     latent_scaling: str = "parts"
+    # what REPlan's reward measures while the policy pursues the task's goal (replan/agent.py):
+    # "objects", the object parts of the latent only, as the task's success does (the goal image
+    # shows the arm at its start pose, which the task does not ask for); "latent", the whole latent,
+    # Eq. 12 read literally. Subgoals are always measured on the whole latent
+    final_goal_reward: str = "objects"
     # a run folder whose trained DRM this run's DRM starts from, then trains on this run's images
     # (harness/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch
     drm_init_from: str = ""
@@ -238,6 +244,9 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
         raise ConfigError(f"sim_backend must be one of {', '.join(SIM_BACKEND_CHOICES)}, got {config.sim_backend!r}")
     if config.latent_scaling not in LATENT_SCALINGS:
         raise ConfigError(f"latent_scaling must be one of {', '.join(LATENT_SCALINGS)}, got {config.latent_scaling!r}")
+    if config.final_goal_reward not in FINAL_GOAL_REWARDS:
+        raise ConfigError(f"final_goal_reward must be one of {', '.join(FINAL_GOAL_REWARDS)}, "
+                          f"got {config.final_goal_reward!r}")
     if not info.curiosity and config.curiosity_enabled:
         raise ConfigError(f"{method} is REPlan without the curiosity module: curiosity_enabled cannot be true "
                           "(use --method replan for REPlan with curiosity)")
@@ -265,6 +274,7 @@ def config_from_dict(data: dict) -> RunConfig:
     data.setdefault("exploration_object_starts", "task")  # ... and explored from the task's object starts
     data.setdefault("random_action_scheme", "epsilon")  # ... and its random actions were HER's epsilon ones
     data.setdefault("random_action_p", 0.2)
+    data.setdefault("final_goal_reward", "latent")  # ... and measured the goal on the whole latent
     planner = data.get("planner")
     if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
         planner = dict(planner)

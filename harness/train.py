@@ -210,7 +210,8 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
     torch.manual_seed(config.seed)
     method = make_method(config, spec)
     budget, horizon = config.budget, scene.horizon
-    buffer = HERReplayBuffer(horizon, method.latent_dim, method.latent_dim, spec.action_dim, config.her)
+    buffer = HERReplayBuffer(horizon, method.latent_dim, method.goal_dim, spec.action_dim, config.her,
+                             achieved_dim=method.latent_dim)
     state = {"stage": "representation", "representation_step": 0, "epoch": 0, "env_steps": 0, "wall_s": 0.0}
     if folder.has_checkpoint():
         checkpoint = folder.load_checkpoint()

@@ -20,6 +20,9 @@ reward of Eq. 12) is REPlan's, with the run's config sections.
 
 Choices where the paper is silent:
 
+- every ablation measures the task's goal as REPlan does (``final_goal_reward``: on the object
+  parts of the latent), except w/o DRM, whose VAE latent has no object part: there every goal is
+  measured on the whole latent;
 - w/o DRM: the VAE is RIG's (latent size 4, beta 10/128, ``config.vae``), not resized to DRM's
   latent (8 + 2 per object); ``vae: {latent_dim: 10}`` gives push the same width. Its reward is
   REPlan's L1 distance (Eq. 12), not RIG's L2, and its generated goals are seen latents (REPlan's
@@ -100,6 +103,10 @@ class REPlanNoDRM(REPlan):
         self.frozen = True
         freeze(self.vae)
 
+    def _final_goal_weights(self) -> None:
+        """The VAE's latent has no object part: every goal is measured on the whole latent."""
+        return None
+
     def encode(self, images: np.ndarray) -> np.ndarray:
         """The VAE's posterior means."""
         return self.vae.encode_images(images)
@@ -138,8 +145,10 @@ class REPlanNoREMCM(REPlanNoCM):
         return self.tdm.reachability(z_from, z_to, self.planning_tau)
 
     def _train_subgoal_metric(self, buffer, trajectories, rng):
-        return self.relabelled_updates(buffer, rng, lambda batch: self.tdm.train_step(batch, rng),
-                                       updates=self.config.tdm.updates_per_epoch, stage="reachability")
+        def step(batch):  # the TDM reaches latents: the goal's target, without REPlan's final-goal flag
+            return self.tdm.train_step({**batch, "goal": batch["goal"][:, : self.latent_dim]}, rng)
+
+        return self.relabelled_updates(buffer, rng, step, updates=self.config.tdm.updates_per_epoch, stage="reachability")
 
     def _metric_state(self) -> dict:
         return {"tdm": self.tdm.state_dict()}

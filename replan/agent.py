@@ -11,6 +11,16 @@
   bonus is stored with the transition.
 - Policy (Eq. 12): TD3 + HER on latents, reward -||z_{t+1} - z_g||_1 + b; HER relabels with future
   achieved latents and with generated goals drawn from the latents of seen states.
+- What the reward measures (``RunConfig.final_goal_reward``, a choice the paper does not discuss):
+  with ``"objects"`` (default), while the policy pursues the task's goal (the last segment) the L1
+  distance runs over the object parts of the latent only, as the task's success does; a subgoal's
+  runs over the whole latent, robot part included (a subgoal says where the arm should be). The
+  goal image shows the arm at its start pose, so over the whole latent the goal's reward would
+  pay the policy for bringing the arm back there. The policy's goal is the latent target followed
+  by one flag column, 1 for the task's goal and 0 for a subgoal: HER's relabelling replaces the
+  target and keeps the flag, so relabelled final goals teach the objects-only reward too. With
+  ``"latent"`` (Eq. 12 read literally) there is no flag and every goal is measured on the whole
+  latent; so it is for a latent without object parts (``replan-no-drm``'s VAE) and for ``reach``.
 - Latent scaling (``RunConfig.latent_scaling``, a choice the paper does not discuss): with
   ``"parts"`` (default) the state latent is multiplied, once DRM is frozen, by one constant per
   part, z^{ro,m} and each object's z^{obj,where}, so that each part's mean L1 distance between
@@ -76,8 +86,9 @@ class REPlan(PursuesSubgoals, Method):
         self.n_subgoals = config.planner.n_subgoals
         self.segment = max(1, spec.horizon // (self.n_subgoals + 1))
         self._init_representation()
+        self.final_goal_weights = self._final_goal_weights()
         self.rem = self._make_rem()
-        self.td3 = TD3(self.latent_dim, self.latent_dim, spec.action_dim, config.td3)
+        self.td3 = TD3(self.latent_dim, self.goal_dim, spec.action_dim, config.td3)
         self.pool = np.zeros((0, self.latent_dim), dtype=np.float32)
         self.rng = np.random.default_rng(seed)
         self.use_curiosity = config.curiosity_enabled
@@ -93,6 +104,16 @@ class REPlan(PursuesSubgoals, Method):
         self.drm = DRM(self.config.drm)
         self.drm_optimizers = self.drm.optimizers()
         self.latent_dim = self.config.drm.z_ro_mask + 2 * self.spec.n_objects
+
+    def _final_goal_weights(self) -> np.ndarray | None:
+        """Which latent dimensions the reward measures while the policy pursues the task's goal:
+        1 on the object parts, 0 on the robot part; None for the whole latent (no flag column)."""
+        if self.config.final_goal_reward != "objects" or not self.spec.n_objects:
+            return None
+        weights = np.zeros(self.latent_dim, dtype=np.float32)
+        for part in self._latent_parts()[1:]:
+            weights[part] = 1.0
+        return weights
 
     def _make_rem(self) -> REM | None:
         return REM(self.latent_dim, self.spec.horizon, self.config.rem, segment=self.segment)
@@ -226,8 +247,23 @@ class REPlan(PursuesSubgoals, Method):
             return np.zeros(len(z_next), dtype=np.float32)
         return bonuses([self._memory(i) for i in range(len(z_next))], z_next, self.rem.reachability)
 
+    @property
+    def goal_dim(self) -> int:
+        """The latent, then the final-goal flag when the task's goal is measured on its objects."""
+        return self.latent_dim + (self.final_goal_weights is not None)
+
+    def policy_goals(self, targets: np.ndarray, final: bool) -> np.ndarray:
+        if self.final_goal_weights is None:
+            return targets
+        return np.concatenate([targets, np.full((len(targets), 1), float(final), dtype=np.float32)], axis=1)
+
     def latent_reward(self, achieved, goal):
-        return -np.abs(achieved - goal).sum(axis=-1)
+        """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final."""
+        distance = np.abs(achieved - goal[..., : self.latent_dim])
+        if goal.shape[-1] == self.latent_dim:  # no flag: the whole latent
+            return -distance.sum(axis=-1)
+        final = goal[..., self.latent_dim:] > 0.5
+        return -(distance * np.where(final, self.final_goal_weights, 1.0)).sum(axis=-1)
 
     def goal_sampler(self, rng):
         return lambda n: self.pool[rng.integers(0, len(self.pool), size=n)]

@@ -10,7 +10,8 @@ standardised by the exploration states).
 - The exploration episodes run as for images (Algorithm 1, line 1); their states give the
   standardisation, the seen-state pool (the planner's projection and HER's generated goals) and,
   with ``latent_scaling: parts``, REPlan's per-part scales. No representation steps.
-- The reward is REPlan's -||z_{t+1} - z_g||_1 (Eq. 12) over this latent.
+- The reward is REPlan's -||z_{t+1} - z_g||_1 (Eq. 12) over this latent, the task's goal measured
+  on the object parts and subgoals on all of it (``final_goal_reward``, ``replan/agent.py``).
 - Diagnostics: REM's pair accuracies on fresh episodes and the reward's robot/object split,
   REPlan's own measurements that do not need images (DRM's apply to images only).
 - ``drm_init_from`` does not apply (there is no DRM), and ``build_config`` refuses it.

@@ -11,6 +11,11 @@ Rewards are recomputed at sampling time by ``reward_fn(achieved_next, goal)`` (f
 the curiosity bonus depends on the episodic memory at collection time and cannot be recomputed
 at relabel time (docs/references.md, hazard 3).
 
+A goal may carry columns after its target (``goal_dim > achieved_dim``): REPlan's says whether
+the goal is the task's final goal, whose reward measures the objects only, or a subgoal, whose
+reward measures the whole latent. Relabelling replaces the target, the first ``achieved_dim``
+columns, and keeps the rest: a relabelled final goal still measures what a final goal measures.
+
 Episodes are added whole, one per environment, so collection from N environments at once
 appends N episodes. Storage is a ring over episodes.
 """
@@ -32,13 +37,18 @@ class HERConfig:
 
 
 class HERReplayBuffer:
-    def __init__(self, horizon: int, obs_dim: int, goal_dim: int, action_dim: int, config: HERConfig = HERConfig()):
+    def __init__(self, horizon: int, obs_dim: int, goal_dim: int, action_dim: int, config: HERConfig = HERConfig(),
+                 achieved_dim: int | None = None):
+        """``achieved_dim``: the width of an achieved goal, the first columns of a goal (None: all of them)."""
         if config.future_p + config.generated_p > 1.0:
             raise ValueError("future_p + generated_p must not exceed 1")
         self.config, self.horizon = config, horizon
+        self.achieved_dim = goal_dim if achieved_dim is None else achieved_dim
+        if not 0 < self.achieved_dim <= goal_dim:
+            raise ValueError(f"achieved_dim must be between 1 and goal_dim ({goal_dim}), got {self.achieved_dim}")
         cap = config.capacity_episodes
         self.obs = np.zeros((cap, horizon + 1, obs_dim), dtype=np.float32)
-        self.achieved = np.zeros((cap, horizon + 1, goal_dim), dtype=np.float32)
+        self.achieved = np.zeros((cap, horizon + 1, self.achieved_dim), dtype=np.float32)
         self.goal = np.zeros((cap, horizon, goal_dim), dtype=np.float32)
         self.action = np.zeros((cap, horizon, action_dim), dtype=np.float32)
         self.bonus = np.zeros((cap, horizon), dtype=np.float32)
@@ -88,12 +98,13 @@ class HERReplayBuffer:
         future = u < self.config.future_p
         future_t = t + 1 + (rng.random(batch_size) * (self.horizon - t)).astype(np.int64)
         future_t = np.minimum(future_t, self.horizon)
-        goal[future] = self.achieved[ep[future], future_t[future]]
+        target = slice(0, self.achieved_dim)  # relabelling replaces the target and keeps any further columns
+        goal[future, target] = self.achieved[ep[future], future_t[future]]
         generated = (~future) & (u < self.config.future_p + self.config.generated_p)
         if generated.any():
             if goal_generator is None:
                 raise ValueError("generated_p > 0 needs a goal_generator")
-            goal[generated] = goal_generator(int(generated.sum()))
+            goal[generated, target] = goal_generator(int(generated.sum()))
         achieved_next = self.achieved[ep, t + 1]
         reward = reward_fn(achieved_next, goal).astype(np.float32) + self.bonus[ep, t]
         as_t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731

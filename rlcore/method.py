@@ -17,6 +17,8 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
 
 ``state_dict`` / ``load_state_dict`` make a run resumable; ``latent_reward`` is the reward the
 replay buffer recomputes for relabelled goals; ``goal_sampler`` supplies HER's generated goals.
+The goals a method returns from ``act`` are ``goal_dim`` wide: a latent target, then any columns
+of the method's own that relabelling keeps (``rlcore/her.py``; REPlan's final-goal flag).
 ``seeded_acting(seed)`` wraps an evaluation so that it depends only on the trained model and the
 seed (CEM's samples would otherwise carry on from wherever training left them). ``timer`` (a
 ``rlcore/stage_timer.py`` StageTimer) receives the seconds of the method's stages: ``plan``,
@@ -66,6 +68,12 @@ class Method(ABC):
     # train the representation, or, on the true state, seed what the method keeps of seen states
     explores_first = True
 
+    @property
+    def goal_dim(self) -> int:
+        """The width of the goals ``act`` returns and the buffer stores: the latent, unless the method
+        adds columns after it."""
+        return self.latent_dim
+
     @abstractmethod
     def fit_representation(self, images: np.ndarray, steps: int, rng: np.random.Generator) -> dict[str, float]:
         """``steps`` more self-supervised training steps on the exploration images."""
@@ -84,7 +92,7 @@ class Method(ABC):
 
     @abstractmethod
     def act(self, z: np.ndarray, t: int, explore: bool, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(actions (N, A), policy goals (N, D)) for step t of the current episodes."""
+        """(actions (N, A), policy goals (N, goal_dim)) for step t of the current episodes."""
 
     def bonus(self, z_next: np.ndarray) -> np.ndarray:
         """The intrinsic reward of each environment's new latent, stored with the transition."""
@@ -194,11 +202,17 @@ class PursuesSubgoals:
 
     NEAR_SHARE = 0.2
 
+    def policy_goals(self, targets: np.ndarray, final: bool) -> np.ndarray:
+        """What the policy is conditioned on when pursuing ``targets`` (N, D): the subgoals, or the
+        goal itself when ``final``; the latents as they are unless a method adds columns."""
+        return targets
+
     def act(self, z, t, explore, rng):
         if explore:
             self._follow_subgoals(z, t)
         if t % self.segment == 0:
             remaining = self.n_subgoals - t // self.segment
+            self._pursuing_goal = remaining <= 0
             with self.timer.stage("plan"):
                 for i in range(len(z)):
                     plan = self.subgoal_plan(i, z[i], remaining) if remaining > 0 else None
@@ -208,8 +222,9 @@ class PursuesSubgoals:
             if explore:
                 self._hop = np.where(remaining > 0, np.linalg.norm(self._current - z, axis=-1), np.nan)
                 self._closest = np.full(len(z), np.inf)
-        action = self.td3.select_action(z, self._current, rng if explore else None)
-        return action, self._current.copy()
+        goals = self.policy_goals(self._current.copy(), self._pursuing_goal)
+        action = self.td3.select_action(z, goals, rng if explore else None)
+        return action, goals
 
     def _count_plan(self, z, plan, goal) -> None:
         span = float(np.linalg.norm(goal - z))

@@ -89,8 +89,9 @@ def subgoal_sequence(method, episode, seen_images: np.ndarray, seen_latents: np.
     the goal."""
     size = seen_images.shape[1]
     times = list(range(0, method.segment * method.n_subgoals + 1, method.segment))
-    goal_latent = episode.goals[0, -1]
-    columns = [(f"t = {t}", episode.frames[t][:, :size], episode.goals[0, t]) for t in times if t < len(episode.goals[0])]
+    goals = episode.goals[0, :, : method.latent_dim]  # the latent targets, without a method's extra columns
+    goal_latent = goals[-1]
+    columns = [(f"t = {t}", episode.frames[t][:, :size], goals[t]) for t in times if t < len(goals)]
     columns[-1] = (f"t = {times[-1]} (goal)", episode.frames[0][:, size:], goal_latent)
     fig, axes = plt.subplots(3, len(columns), figsize=(1.7 * len(columns), 5.4), squeeze=False)
     rows = ["camera", "subgoal: nearest seen", "subgoal: decoded"]

@@ -186,7 +186,9 @@ def test_no_rem_cm_plans_with_the_tdm_and_never_builds_rem(monkeypatch):
     assert np.all(ep.bonus == 0.0) and method._memories == []
 
     horizon, d = SPEC.horizon, method.latent_dim
-    buffer = HERReplayBuffer(horizon, d, d, SPEC.action_dim, HERConfig(future_p=0.7, generated_p=0.1))
+    buffer = HERReplayBuffer(horizon, d, method.goal_dim, SPEC.action_dim, HERConfig(future_p=0.7, generated_p=0.1),
+                             achieved_dim=d)
+    assert method.goal_dim == d + 1  # the final-goal flag, which the TDM never sees
     for i in range(2):
         buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
     method.pool = ep.latents.reshape(-1, d)
