@@ -158,6 +158,18 @@ def experiment_identity(config: RunConfig) -> RunConfig:
     return dataclasses.replace(config, budget=dataclasses.replace(config.budget, diagnose_episodes=0, diagnose_grid=0))
 
 
+def config_differences(saved: dict, new: dict, prefix: str = "", limit: int = 4) -> list[str]:
+    """The first ``limit`` keys whose values differ, as "key (folder: a, now: b)", nested keys dotted."""
+    found = []
+    for key in saved.keys() | new.keys():
+        a, b = saved.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            found += config_differences(a, b, f"{prefix}{key}.", limit)
+        elif a != b:
+            found.append(f"{prefix}{key} (folder: {a}, now: {b})")
+    return sorted(found)[:limit]
+
+
 def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunConfig:
     """A new run writes its config; ``--resume`` checks that the folder holds the same experiment."""
     import yaml
@@ -167,8 +179,10 @@ def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunCon
         if not resume:
             raise RunError(f"{folder.path} already holds a run; pass --resume to continue it or choose another --out")
         if experiment_identity(saved) != experiment_identity(config):
-            raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one); "
-                           "resume with the same options, or choose another --out")
+            differences = config_differences(experiment_identity(saved).to_dict(), experiment_identity(config).to_dict())
+            raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one in "
+                           f"{'; '.join(differences)}); resume with the same options (a --config file that sets "
+                           "the folder's values), or choose another --out")
         return saved
     if resume and not folder.path.exists():
         raise RunError(f"nothing to resume: {folder.path} does not exist")

@@ -101,7 +101,7 @@ def test_a_failing_run_is_retried_once_then_reported_and_the_grid_goes_on(local_
     err = capsys.readouterr().err
     log = (broken / "train.log").read_text()
     assert "=== sweep attempt 1 (resume)" in log and "=== sweep attempt 2 (resume)" in log
-    assert "holds a different experiment" in log
+    assert "holds a different experiment" in log and "random_action_p (folder: 0.5, now: 0.06)" in log
     assert "push-pybullet/rig-s0: failed (exit 2), retrying once" in err
     assert f"push-pybullet/rig-s0: FAILED twice (exit 2); log {broken / 'train.log'}" in err
     assert "holds a different experiment" in err  # the log's last lines are shown

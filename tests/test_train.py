@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
 import json
 import os
@@ -16,7 +17,7 @@ from cli.main import main
 from harness.config import BUDGETS, ConfigError, build_config, config_from_dict, config_to_yaml
 from harness.machine import machine_kind
 from harness.run_folder import RunFolder
-from harness.train import RunError, evaluation_seeds, train
+from harness.train import RunError, evaluation_seeds, prepare_folder, train
 from rlcore.atomic import write_json
 from sims.goal_env import start_distances
 from sims.tasks import load_task
@@ -381,3 +382,14 @@ def test_a_run_folder_from_before_the_planner_objective_resumes_with_the_score_i
     saved["planner"]["min_of_hops"] = min_of_hops  # the option the objective replaced
     assert config_from_dict(saved).planner.objective == objective
     assert build_config("replan", "push", "pybullet", 0, "smoke").planner.objective == "log_product"
+
+
+def test_a_refused_resume_names_what_differs(tmp_path):
+    config = build_config("td3-her", "push", "pybullet", 0, "smoke")
+    folder = RunFolder(tmp_path / "run")
+    prepare_folder(folder, config, resume=False)
+    other = dataclasses.replace(config, random_action_p=0.5, td3=dataclasses.replace(config.td3, gamma=0.9))
+    with pytest.raises(RunError, match=r"differs from this one in random_action_p \(folder: 0.06, now: 0.5\); "
+                                       r"td3.gamma \(folder: 0.98, now: 0.9\)\); resume with the same options"):
+        prepare_folder(folder, other, resume=True)
+    assert prepare_folder(folder, config, resume=True) == config
