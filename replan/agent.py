@@ -103,7 +103,7 @@ class REPlan(PursuesSubgoals, Method):
         """Build the encoder and set ``latent_dim``: DRM and its optimisers."""
         self.drm = DRM(self.config.drm)
         self.drm_optimizers = self.drm.optimizers()
-        self.latent_dim = self.config.drm.z_ro_mask + 2 * self.spec.n_objects
+        self.latent_dim = self.drm.robot_latent_dim + 2 * self.spec.n_objects
 
     def _final_goal_weights(self) -> np.ndarray | None:
         """Which latent dimensions the reward measures while the policy pursues the task's goal:
@@ -111,8 +111,8 @@ class REPlan(PursuesSubgoals, Method):
         if self.config.final_goal_reward != "objects" or not self.spec.n_objects:
             return None
         weights = np.zeros(self.latent_dim, dtype=np.float32)
-        for part in self._latent_parts()[1:]:
-            weights[part] = 1.0
+        for name, part in self._latent_parts().items():
+            weights[part] = float(name.startswith("object"))
         return weights
 
     def _make_rem(self) -> REM | None:
@@ -164,7 +164,9 @@ class REPlan(PursuesSubgoals, Method):
         found_objects = not self.spec.n_objects or metrics["object_prototypes"] > 0
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            metrics.update(self._scale_parts(self._latent_parts() if found_objects else self._latent_parts()[:1]))
+            parts = self._latent_parts()
+            metrics.update(self._scale_parts(parts if found_objects else
+                                             {k: v for k, v in parts.items() if not k.startswith("object")}))
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
         metrics["restarts"] = float(self.drm.restarts)
         if not found_objects:  # the known failure, said out loud
@@ -183,23 +185,26 @@ class REPlan(PursuesSubgoals, Method):
                           "another --seed", stacklevel=2)
         return {f"drm/{k}": v for k, v in metrics.items()}
 
-    def _scale_parts(self, parts: list[slice]) -> dict[str, float]:
+    def _scale_parts(self, parts: dict[str, slice]) -> dict[str, float]:
         """``latent_scale`` from the seen-state pool (``part_scales`` over ``parts``), applied to the
-        pool; returns each part's multiplier (robot, object0, ...)."""
-        self.latent_scale = part_scales(self.pool, parts, self.rng)
+        pool; returns every part's multiplier (robot, object0, ...)."""
+        self.latent_scale = part_scales(self.pool, list(parts.values()), self.rng)
         self.pool = self.pool * self.latent_scale
-        names = ["robot", *[f"object{i}" for i in range(len(self._latent_parts()) - 1)]]
-        return {f"latent_scale_{name}": float(self.latent_scale[part][0])
-                for name, part in zip(names, self._latent_parts())}
+        return {f"latent_scale_{name}": float(self.latent_scale[part][0]) for name, part in self._latent_parts().items()}
 
     def _freeze(self) -> None:
         self.frozen = True
         freeze(self.drm)
 
-    def _latent_parts(self) -> list[slice]:
-        """z^{ro,m}, then each object's z^{obj,where} (x, y)."""
-        robot = self.config.drm.z_ro_mask
-        return [slice(0, robot), *[slice(robot + 2 * i, robot + 2 * i + 2) for i in range(self.spec.n_objects)]]
+    def _latent_parts(self) -> dict[str, slice]:
+        """The latent's parts by name: ``robot`` (z^{ro,m}), ``robot_keypoint`` (its mask's centroid,
+        with ``drm.robot_keypoint``), then ``object<i>`` (each object's z^{obj,where}: x, y)."""
+        mask, robot = self.config.drm.z_ro_mask, self.drm.robot_latent_dim
+        parts = {"robot": slice(0, mask)}
+        if robot > mask:
+            parts["robot_keypoint"] = slice(mask, robot)
+        parts.update({f"object{i}": slice(robot + 2 * i, robot + 2 * i + 2) for i in range(self.spec.n_objects)})
+        return parts
 
     @torch.no_grad()
     def encode(self, images: np.ndarray) -> np.ndarray:

@@ -77,10 +77,14 @@ def consistency_scores(method, env, seed: int, n: int, figures, reachability=Non
     the subgoal metric's reachability from the start state (``reachability``, REM's by default;
     ``<metric>_heatmap.png``)."""
     reachability = reachability or method.rem.reachability
-    z_dim = method.config.drm.z_ro_mask
+    z_dim, mask_dim = method.drm.robot_latent_dim, method.config.drm.z_ro_mask
     sweeps, scores = {}, {}
     robot_images, robot_xy = robot_sweep(env, seed, n)
-    sweeps["robot (z^ro,m)"] = (method.encode(robot_images)[:, :z_dim], robot_xy)
+    robot_latents = method.encode(robot_images)[:, :z_dim]
+    sweeps["robot (z^ro,m)" if z_dim == mask_dim else "robot (z^ro,m + keypoint)"] = (robot_latents, robot_xy)
+    if z_dim > mask_dim:  # each of the two alone, too
+        sweeps["robot_mask (z^ro,m)"] = (robot_latents[:, :mask_dim], robot_xy)
+        sweeps["robot_keypoint (mask centroid)"] = (robot_latents[:, mask_dim:], robot_xy)
     if method.spec.n_objects:
         object_images, object_xy = object_sweep(env, seed, n)
         object_latents = method.encode(object_images)
@@ -146,7 +150,7 @@ def replan_diagnostics(method, envs, config, images: np.ndarray, figures, seed: 
     scores.update(consistency_scores(method, env, seed, budget.diagnose_grid, figures, reachability, metric))
     scores.update(policy_scores(method, envs, config, seed + 1, min(POLICY_EPISODES, budget.diagnose_episodes), images,
                                 figures))
-    scores.update(reward_composition(method.pool, method.config.drm.z_ro_mask, np.random.default_rng(seed)))
+    scores.update(reward_composition(method.pool, method.drm.robot_latent_dim, np.random.default_rng(seed)))
     return scores
 
 

@@ -137,6 +137,11 @@ class DRMConfig:
     # False: no robot branch (DR-GRL, baselines/drgrl.py): background + object cells explain every
     # pixel, Eq. 1 has two components and the robot is left to the cells; REPlan keeps it True
     robot_branch: bool = True
+    # append the robot mask's centroid (x, y in z^where's [-1, 1] image coordinates, from the mask
+    # z^{ro,m} decodes to) to the state latent's robot part (ours, not the paper's): z^{ro,m} codes
+    # the arm's whole silhouette and its distances barely follow the end effector's; the centroid
+    # is a position, so its distances do
+    robot_keypoint: bool = False
 
     @property
     def grid(self) -> int:
@@ -467,10 +472,28 @@ class DRM(nn.Module):
         if self.config.robot_branch:  # without it, the objects' z^where alone
             ro_mu, _ = self.ro_encoder(images)
             parts.append(ro_mu[..., : self.config.z_ro_mask])
+            if self.config.robot_keypoint:
+                parts.append(self.robot_keypoint(parts[-1]))
         if n_objects > 0:
             cells, where = self._object_cells(images, n_objects)
             parts.append(torch.gather(where[..., 2:], 1, cells.unsqueeze(-1).expand(-1, -1, 2)).flatten(1))
         return torch.cat(parts, dim=1)
+
+    @property
+    def robot_latent_dim(self) -> int:
+        """The width of ``state_latent``'s robot part: z^{ro,m}, then the keypoint (x, y) if
+        ``robot_keypoint``; 0 without the robot branch."""
+        c = self.config
+        return c.z_ro_mask + 2 * c.robot_keypoint if c.robot_branch else 0
+
+    def robot_keypoint(self, z_ro_mask: torch.Tensor) -> torch.Tensor:
+        """The centroid (B, 2: x, y) of the robot mask that ``z_ro_mask`` decodes to, in z^where's
+        [-1, 1] image coordinates (pixel i's centre at 2 (i + 0.5) / size - 1)."""
+        mask = torch.sigmoid(self.ro_mask_decoder(z_ro_mask))[:, 0]  # B,H,W
+        size = mask.shape[-1]
+        coords = (torch.arange(size, dtype=mask.dtype, device=mask.device) + 0.5) * 2 / size - 1
+        total = mask.sum((1, 2)).clamp_min(1e-6)
+        return torch.stack([(mask.sum(1) * coords).sum(1) / total, (mask.sum(2) * coords).sum(1) / total], dim=1)
 
     def _object_cells(self, images: torch.Tensor, n_objects: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The indices (B, n_objects, raster order) of the cells taken as the objects, and every cell's z^where."""
@@ -488,10 +511,10 @@ class DRM(nn.Module):
     def decode_state_latent(self, latent: np.ndarray, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
         """A state latent made visible: the robot mask decoded from z^{ro,m} (H, W) and the objects'
         z^where centres in pixels (n_objects, 2: x, y)."""
-        c = self.config
+        c, robot = self.config, self.robot_latent_dim
         z = torch.as_tensor(np.asarray(latent, dtype=np.float32))
         mask = torch.sigmoid(self.ro_mask_decoder(z[None, : c.z_ro_mask]))[0, 0].numpy()
-        centres = (z[c.z_ro_mask: c.z_ro_mask + 2 * n_objects].view(-1, 2).numpy() + 1) / 2 * c.image_size - 0.5
+        centres = (z[robot: robot + 2 * n_objects].view(-1, 2).numpy() + 1) / 2 * c.image_size - 0.5
         return mask, centres
 
     @torch.no_grad()

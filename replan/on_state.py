@@ -52,8 +52,9 @@ class REPlanOnState(REPlan):
     def _freeze(self) -> None:
         self.frozen = True
 
-    def _latent_parts(self) -> list[slice]:
-        return self.true_state.parts
+    def _latent_parts(self) -> dict[str, slice]:
+        robot, *objects = self.true_state.parts
+        return {"robot": robot, **{f"object{i}": part for i, part in enumerate(objects)}}
 
     def encode(self, images: np.ndarray) -> np.ndarray:
         """The standardised positions of state vectors, times ``latent_scale``."""

@@ -272,8 +272,8 @@ def latent_parts(method) -> dict[str, slice]:
     each object's z^{obj,where} (REPlan's ``state_latent``), or the whole latent (no parts)."""
     drm = getattr(method, "drm", None)
     n_objects = method.spec.n_objects
-    if drm is not None and drm.config.robot_branch and method.latent_dim == drm.config.z_ro_mask + 2 * n_objects:
-        robot = drm.config.z_ro_mask
+    if drm is not None and drm.config.robot_branch and method.latent_dim == drm.robot_latent_dim + 2 * n_objects:
+        robot = drm.robot_latent_dim
         parts = {"robot": slice(0, robot)}
         parts.update({f"object {i}": slice(robot + 2 * i, robot + 2 * i + 2) for i in range(n_objects)})
         return parts

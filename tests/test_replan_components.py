@@ -629,3 +629,30 @@ def test_replan_encodes_scaled_latents_and_decodes_them_back():
     with pytest.raises(ConfigError, match="latent_scaling"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"latent_scaling": "per-dim"})
 
+
+
+def test_the_robot_keypoint_is_the_decoded_masks_centroid_and_its_own_latent_part(monkeypatch):
+    from replan.drm import DRM, DRMConfig
+
+    drm = DRM(DRMConfig(robot_keypoint=True))
+    logits = torch.full((1, 1, 64, 64), -30.0)
+    logits[0, 0, 10:12, 40] = 30.0  # rows 10-11, column 40
+    class FixedMask(torch.nn.Module):  # decodes every z^{ro,m} to that mask
+        def forward(self, z):
+            return logits.expand(len(z), -1, -1, -1)
+
+    monkeypatch.setattr(drm, "ro_mask_decoder", FixedMask())
+    keypoint = drm.robot_keypoint(torch.zeros(3, drm.config.z_ro_mask))
+    np.testing.assert_allclose(keypoint.numpy(), [[2 * 40.5 / 64 - 1, 2 * 11 / 64 - 1]] * 3, atol=1e-5)
+    latent = drm.state_latent(torch.rand(2, 3, 64, 64), n_objects=1)
+    assert drm.robot_latent_dim == drm.config.z_ro_mask + 2 and latent.shape == (2, drm.robot_latent_dim + 2)
+    np.testing.assert_allclose(latent[:, 8:10].numpy(), keypoint[:2].numpy(), atol=1e-5)
+    _, centres = drm.decode_state_latent(latent[0].numpy(), 1)  # the object after the keypoint
+    np.testing.assert_allclose(centres[0], (latent[0, 10:12].numpy() + 1) / 2 * 64 - 0.5, atol=1e-5)
+
+    spec = EnvSpec(image_size=64, action_dim=2, horizon=100, n_objects=1)
+    method = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=True)), spec)
+    assert method.latent_dim == 12
+    assert method._latent_parts() == {"robot": slice(0, 8), "robot_keypoint": slice(8, 10), "object0": slice(10, 12)}
+    np.testing.assert_array_equal(method.final_goal_weights, [0] * 10 + [1] * 2)  # the goal measures the object
+    assert make_method(RunConfig(method="replan"), spec).latent_dim == 10  # off by default: z^{ro,m} and the object
