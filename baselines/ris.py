@@ -248,10 +248,11 @@ class RISAgent:
             for net, target in ((self.critic, self.critic_target), (self.actor, self.actor_target)):
                 for p, tp in zip(net.parameters(), target.parameters()):
                     tp.mul_(1 - c.polyak).add_(c.polyak * p)
-        return {"losses/ris_qf_loss": critic_loss.item(), "losses/ris_qf_values": q.mean().item(),
-                "losses/ris_actor_loss": actor_loss.item(), "losses/ris_subgoal_loss": subgoal_loss.item(),
-                "charts/ris_kl": kl.mean().item(), "charts/ris_advantage": advantage.mean().item(),
-                "charts/ris_advantage_positive": advantage.ge(0).float().mean().item()}
+        # 0-d tensors, read once by the caller (Method.relabelled_updates): no host sync per update
+        return {"losses/ris_qf_loss": critic_loss.detach(), "losses/ris_qf_values": q.detach().mean(),
+                "losses/ris_actor_loss": actor_loss.detach(), "losses/ris_subgoal_loss": subgoal_loss.detach(),
+                "charts/ris_kl": kl.detach().mean(), "charts/ris_advantage": advantage.detach().mean(),
+                "charts/ris_advantage_positive": advantage.detach().ge(0).float().mean()}
 
     # -- checkpoints ------------------------------------------------------------------------------
     NETS = ("actor", "actor_target", "critic", "critic_target", "subgoal_policy", "actor_optimizer",

@@ -134,7 +134,7 @@ class REPlan(PursuesSubgoals, Method):
             metrics = {"charts/rem_accuracy_heldout": self.rem.accuracy(trajectories, rng, n=512)}
             for _ in range(self.config.budget.rem_steps_per_epoch):
                 metrics.update(self.rem.train_step(recent, rng))
-        return metrics
+        return {key: float(value) for key, value in metrics.items()}  # the last step's, read once
 
     def _representation_state(self) -> dict:
         return {"drm": self.drm.state_dict(), "drm_optimizers": [o.state_dict() for o in self.drm_optimizers]}

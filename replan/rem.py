@@ -115,7 +115,7 @@ class REM:
         a, b = torch.broadcast_tensors(a, b)
         return torch.sigmoid(self.net(a, b)).cpu().numpy()
 
-    def train_step(self, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+    def train_step(self, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, torch.Tensor]:
         zi, zj, y = sample_pairs(trajectories, self.config.batch_size, self.k, self.config.negative_factor, rng)
         logits = self.net(torch.as_tensor(zi, device=self.device), torch.as_tensor(zj, device=self.device))
         target = torch.as_tensor(y, device=self.device)
@@ -123,8 +123,8 @@ class REM:
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()
-        accuracy = ((logits > 0).float() == target).float().mean().item()
-        return {"losses/rem_bce": loss.item(), "charts/rem_train_accuracy": accuracy}
+        accuracy = ((logits.detach() > 0).float() == target).float().mean()
+        return {"losses/rem_bce": loss.detach(), "charts/rem_train_accuracy": accuracy}  # 0-d tensors, read once
 
     @torch.no_grad()
     def pair_scores(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> dict[str, float]:

@@ -125,7 +125,8 @@ class TDM:
         self.obs_normalizer = RunningNormalizer(obs_dim).to(self.device)
         self.goal_normalizer = RunningNormalizer(obs_dim).to(self.device)
         self.total_updates = 0
-        self.distance_count, self.distance_mean = 0, 0.0  # running mean of ||s' - g||_1 (the scale)
+        # running mean of ||s' - g||_1 (the scale), a tensor so that an update never waits on it
+        self.distance_count, self.distance_mean = 0, torch.zeros((), dtype=torch.float64)
 
     # -- evaluation -------------------------------------------------------------------------------
     def _tau(self, tau, n: int) -> torch.Tensor:
@@ -168,7 +169,14 @@ class TDM:
     def scale(self) -> float:
         if self.config.distance_scale is not None:
             return float(self.config.distance_scale)
-        return self.distance_mean if self.distance_count and self.distance_mean > 0 else 1.0
+        mean = float(self.distance_mean)
+        return mean if self.distance_count and mean > 0 else 1.0
+
+    def _scale_tensor(self) -> torch.Tensor:
+        """``scale`` as a 0-d tensor, for the update's metrics (no host sync)."""
+        if self.config.distance_scale is not None:
+            return torch.tensor(float(self.config.distance_scale))
+        return torch.where(self.distance_mean > 0, self.distance_mean, torch.ones((), dtype=torch.float64))
 
     def reachability(self, z_from: np.ndarray, z_to: np.ndarray, tau: int | None = None) -> np.ndarray:
         """exp(V(z_from, z_to, tau) / scale) in (0, 1], the drop-in for ``REM.reachability``;
@@ -192,7 +200,7 @@ class TDM:
         r = -(next_obs - goal).abs()
         return r if self.config.vectorized else r.sum(-1, keepdim=True)
 
-    def train_step(self, batch: dict[str, torch.Tensor], rng: np.random.Generator) -> dict[str, float]:
+    def train_step(self, batch: dict[str, torch.Tensor], rng: np.random.Generator) -> dict[str, torch.Tensor]:
         """One update from transitions with keys obs, action, next_obs, goal (e.g.
         ``HERReplayBuffer.sample``); each gets a horizon tau ~ U{0, ..., max_tau}."""
         c = self.config
@@ -202,7 +210,8 @@ class TDM:
         tau_int = torch.as_tensor(rng.integers(0, self.max_tau + 1, size=n), device=self.device)
         tau, tau_next = self._tau(tau_int, n), self._tau((tau_int - 1).clamp(min=0), n)
         distance = (next_obs - goal).abs().sum(-1)
-        self.distance_mean += (float(distance.mean()) - self.distance_mean) * n / (self.distance_count + n)
+        self.distance_mean = self.distance_mean + (distance.detach().mean().double().cpu() - self.distance_mean) * (
+            n / (self.distance_count + n))
         self.distance_count += n
         self.obs_normalizer.update(obs)
         self.goal_normalizer.update(goal)
@@ -220,14 +229,15 @@ class TDM:
         self.critic_optimizer.zero_grad()
         (loss1 + loss2).backward()
         self.critic_optimizer.step()
-        metrics = {"losses/tdm_qf1_loss": loss1.item(), "losses/tdm_qf2_loss": loss2.item(),
-                   "losses/tdm_values": q1.sum(-1).mean().item(), "charts/tdm_distance_scale": self.scale}
+        # 0-d tensors, read once by the caller (Method.relabelled_updates): no host sync per update
+        metrics = {"losses/tdm_qf1_loss": loss1.detach(), "losses/tdm_qf2_loss": loss2.detach(),
+                   "losses/tdm_values": q1.detach().sum(-1).mean(), "charts/tdm_distance_scale": self._scale_tensor()}
         if self.total_updates % c.policy_delay == 0:
             actor_loss = -self.critic(o, self.actor(o, g, tau), g, tau)[0].sum(-1).mean()
             self.actor_optimizer.zero_grad()
             actor_loss.backward()
             self.actor_optimizer.step()
-            metrics["losses/tdm_actor_loss"] = actor_loss.item()
+            metrics["losses/tdm_actor_loss"] = actor_loss.detach()
             with torch.no_grad():
                 for net, target_net in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
                     for p, tp in zip(net.parameters(), target_net.parameters()):
@@ -240,7 +250,7 @@ class TDM:
             "actor", "actor_target", "critic", "critic_target", "actor_optimizer", "critic_optimizer",
             "obs_normalizer", "goal_normalizer")}
         state.update({"total_updates": self.total_updates, "max_tau": self.max_tau,
-                      "distance_count": self.distance_count, "distance_mean": self.distance_mean})
+                      "distance_count": self.distance_count, "distance_mean": float(self.distance_mean)})
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -248,4 +258,5 @@ class TDM:
                      "obs_normalizer", "goal_normalizer"):
             getattr(self, name).load_state_dict(state[name])
         self.total_updates, self.max_tau = int(state["total_updates"]), int(state["max_tau"])
-        self.distance_count, self.distance_mean = int(state["distance_count"]), float(state["distance_mean"])
+        self.distance_count = int(state["distance_count"])
+        self.distance_mean = torch.tensor(float(state["distance_mean"]), dtype=torch.float64)

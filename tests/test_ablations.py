@@ -237,7 +237,7 @@ def test_tdm_value_follows_its_horizon_on_a_1d_point():
     assert values[k - 1:].min() > -0.6 and values[0] < -3.0, values
     reach = np.array([tdm.reachability(np.array([2.0]), np.array([7.0]), tau) for tau in range(max_tau + 1)])
     assert np.all((reach > 0) & (reach <= 1)) and reach[k - 1:].min() > reach[: k - 2].max()
-    assert tdm.scale == pytest.approx(tdm.distance_mean) and 2.0 < tdm.scale < 5.0  # E|s' - g| ~ 3.3
+    assert tdm.scale == pytest.approx(float(tdm.distance_mean)) and 2.0 < tdm.scale < 5.0  # E|s' - g| ~ 3.3
     with pytest.raises(ValueError, match="tau must be in"):
         tdm.value(np.array([2.0]), np.array([7.0]), max_tau + 1)
 
