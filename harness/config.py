@@ -275,6 +275,9 @@ def config_from_dict(data: dict) -> RunConfig:
     data.setdefault("random_action_scheme", "epsilon")  # ... and its random actions were HER's epsilon ones
     data.setdefault("random_action_p", 0.2)
     data.setdefault("final_goal_reward", "latent")  # ... and measured the goal on the whole latent
+    drm = data.get("drm")
+    if isinstance(drm, dict) and "robot_keypoint" not in drm:  # ... and its robot latent was z^{ro,m} alone
+        data["drm"] = {**drm, "robot_keypoint": False}
     planner = data.get("planner")
     if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
         planner = dict(planner)

@@ -23,8 +23,9 @@
   latent; so it is for a latent without object parts (``replan-no-drm``'s VAE) and for ``reach``.
 - Latent scaling (``RunConfig.latent_scaling``, a choice the paper does not discuss): with
   ``"parts"`` (default) the state latent is multiplied, once DRM is frozen, by one constant per
-  part, z^{ro,m} and each object's z^{obj,where}, so that each part's mean L1 distance between
-  random exploration states is 1. In the raw latent the robot part's distances are many times
+  part, z^{ro,m} (and its keypoint) and each object's z^{obj,where}, so that the robot's and each
+  object's mean L1 distance between random exploration states is 1 (z^{ro,m} and the keypoint
+  half each). In the raw latent the robot part's distances are many times
   the object part's (``replan-bench diagnose`` reports both as reward_l1_*, and a run logs its
   drm/latent_scale_*), so the policy would be paid mostly for keeping the arm at the goal image's
   pose and barely for moving the puck. One scalar per part keeps distances within a part in the
@@ -187,8 +188,11 @@ class REPlan(PursuesSubgoals, Method):
 
     def _scale_parts(self, parts: dict[str, slice]) -> dict[str, float]:
         """``latent_scale`` from the seen-state pool (``part_scales`` over ``parts``), applied to the
-        pool; returns every part's multiplier (robot, object0, ...)."""
-        self.latent_scale = part_scales(self.pool, list(parts.values()), self.rng)
+        pool; returns every part's multiplier (robot, object0, ...). The robot weighs as much as
+        one object: with its keypoint, z^{ro,m} and the keypoint have half each."""
+        robot_parts = sum(name.startswith("robot") for name in parts)
+        targets = [1.0 / robot_parts if name.startswith("robot") else 1.0 for name in parts]
+        self.latent_scale = part_scales(self.pool, list(parts.values()), self.rng, targets=targets)
         self.pool = self.pool * self.latent_scale
         return {f"latent_scale_{name}": float(self.latent_scale[part][0]) for name, part in self._latent_parts().items()}
 
@@ -306,14 +310,16 @@ class REPlan(PursuesSubgoals, Method):
             self._freeze()
 
 
-def part_scales(latents: np.ndarray, parts: list[slice], rng: np.random.Generator, pairs: int = 4096) -> np.ndarray:
+def part_scales(latents: np.ndarray, parts: list[slice], rng: np.random.Generator, pairs: int = 4096,
+                targets: list[float] | None = None) -> np.ndarray:
     """One multiplier per part of the latent so that each part's mean L1 distance between random
-    pairs of ``latents`` is 1 (a part that does not vary keeps multiplier 1: nothing to weigh)."""
+    pairs of ``latents`` is its target (1 unless ``targets`` says; a part that does not vary keeps
+    multiplier 1: nothing to weigh)."""
     i, j = rng.integers(0, len(latents), size=(2, pairs))
     gap = np.abs(latents[i] - latents[j])
     scale = np.ones(latents.shape[1], dtype=np.float32)
-    for part in parts:
+    for part, target in zip(parts, targets or [1.0] * len(parts), strict=True):
         mean_distance = float(gap[:, part].sum(1).mean())
         if mean_distance > 1e-6:
-            scale[part] = 1.0 / mean_distance
+            scale[part] = target / mean_distance
     return scale

@@ -139,9 +139,10 @@ class DRMConfig:
     robot_branch: bool = True
     # append the robot mask's centroid (x, y in z^where's [-1, 1] image coordinates, from the mask
     # z^{ro,m} decodes to) to the state latent's robot part (ours, not the paper's): z^{ro,m} codes
-    # the arm's whole silhouette and its distances barely follow the end effector's; the centroid
-    # is a position, so its distances do
-    robot_keypoint: bool = False
+    # the arm's whole silhouette and its distances barely follow the end effector's (Spearman
+    # 0.17-0.33 over diagnose's robot sweep); the centroid is a position, so its distances do
+    # (docs/results.md, "The robot latent")
+    robot_keypoint: bool = True
 
     @property
     def grid(self) -> int:

@@ -44,7 +44,7 @@ def test_her_relabels_the_target_and_keeps_the_goal_flag():
 
 def test_the_final_goal_is_measured_on_the_objects_and_a_subgoal_on_the_whole_latent():
     method = _method()
-    robot, d = method.config.drm.z_ro_mask, method.latent_dim
+    robot, d = method.drm.robot_latent_dim, method.latent_dim  # z^{ro,m} and its keypoint, then the object
     assert method.goal_dim == d + 1
     np.testing.assert_array_equal(method.final_goal_weights, (np.arange(d) >= robot).astype(np.float32))
     achieved = np.zeros((2, d), np.float32)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from harness.config import RunConfig
+from harness.config import RunConfig, config_from_dict
 from harness.train import make_method
 from replan.curiosity import CuriosityConfig, EpisodicCuriosity
 from replan.planner import CEMPlanner, PlannerConfig
@@ -444,7 +444,8 @@ def test_drm_runs_at_the_budgets_image_size_with_the_same_grid(budget, size):
     out = drm(images)
     assert out.recon.shape == images.shape and out.mask_robot.shape == (2, 1, size, size)
     assert out.z_where.shape == (2, 16, 4)
-    assert drm.state_latent(images, 1).shape == (2, config.z_ro_mask + 2)
+    assert drm.robot_latent_dim == config.z_ro_mask + 2  # z^{ro,m} and the keypoint
+    assert drm.state_latent(images, 1).shape == (2, drm.robot_latent_dim + 2)
     losses = drm.train_step(images, drm.optimizers())
     assert all(np.isfinite(v) for v in losses.values()), losses
 
@@ -621,7 +622,8 @@ def test_replan_encodes_scaled_latents_and_decodes_them_back():
             warnings.simplefilter("ignore")
             method.finish_representation(images)
         scaled[scaling] = method
-    parts = reward_composition(scaled["parts"].pool, 8, np.random.default_rng(0))
+    robot = scaled["parts"].drm.robot_latent_dim  # z^{ro,m} and its keypoint: half the robot's weight each
+    parts = reward_composition(scaled["parts"].pool, robot, np.random.default_rng(0))
     assert parts["reward_l1_robot_part"] == pytest.approx(parts["reward_l1_object_part"], rel=0.15)
     raw = scaled["none"].encode(images[:4])
     assert np.all(scaled["none"].latent_scale == 1.0)
@@ -655,4 +657,9 @@ def test_the_robot_keypoint_is_the_decoded_masks_centroid_and_its_own_latent_par
     assert method.latent_dim == 12
     assert method._latent_parts() == {"robot": slice(0, 8), "robot_keypoint": slice(8, 10), "object0": slice(10, 12)}
     np.testing.assert_array_equal(method.final_goal_weights, [0] * 10 + [1] * 2)  # the goal measures the object
-    assert make_method(RunConfig(method="replan"), spec).latent_dim == 10  # off by default: z^{ro,m} and the object
+    assert make_method(RunConfig(method="replan"), spec).latent_dim == 12  # on by default
+    no_keypoint = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=False)), spec)
+    assert no_keypoint.latent_dim == 10 and list(no_keypoint._latent_parts()) == ["robot", "object0"]
+    saved = RunConfig(method="replan").to_dict()
+    del saved["drm"]["robot_keypoint"]
+    assert config_from_dict(saved).drm.robot_keypoint is False  # a run folder from before the option
