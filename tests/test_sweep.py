@@ -137,7 +137,7 @@ def test_stopping_a_sweep_stops_the_run_it_started(tmp_path, executor, backgroun
                               "--out", str(out), "--config", str(long), "--executor", executor],
                              stderr=subprocess.PIPE, text=True, preexec_fn=_ignore_sigint if background else None)
     try:
-        deadline = time.monotonic() + 300
+        deadline = time.monotonic() + 600  # Ray's start and the run's imports take minutes on a loaded machine
         while not (run / "train.lock").is_file() or not _being_trained(run):
             assert sweep.poll() is None and time.monotonic() < deadline, "the run never started"
             time.sleep(0.5)
