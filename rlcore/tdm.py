@@ -126,7 +126,8 @@ class TDM:
         self.goal_normalizer = RunningNormalizer(obs_dim).to(self.device)
         self.total_updates = 0
         # running mean of ||s' - g||_1 (the scale), a tensor so that an update never waits on it
-        self.distance_count, self.distance_mean = 0, torch.zeros((), dtype=torch.float64)
+        self.distance_count = 0
+        self.distance_mean = torch.zeros((), dtype=torch.float64, device=self.device)
 
     # -- evaluation -------------------------------------------------------------------------------
     def _tau(self, tau, n: int) -> torch.Tensor:
@@ -167,16 +168,14 @@ class TDM:
 
     @property
     def scale(self) -> float:
-        if self.config.distance_scale is not None:
-            return float(self.config.distance_scale)
-        mean = float(self.distance_mean)
-        return mean if self.distance_count and mean > 0 else 1.0
+        return float(self._scale_tensor())
 
     def _scale_tensor(self) -> torch.Tensor:
-        """``scale`` as a 0-d tensor, for the update's metrics (no host sync)."""
+        """The distance scale as a 0-d tensor (the update's metric reads it without a host sync):
+        ``distance_scale`` if set, else the running mean (1 before any update)."""
         if self.config.distance_scale is not None:
             return torch.tensor(float(self.config.distance_scale))
-        return torch.where(self.distance_mean > 0, self.distance_mean, torch.ones((), dtype=torch.float64))
+        return torch.where(self.distance_mean > 0, self.distance_mean, torch.ones_like(self.distance_mean))
 
     def reachability(self, z_from: np.ndarray, z_to: np.ndarray, tau: int | None = None) -> np.ndarray:
         """exp(V(z_from, z_to, tau) / scale) in (0, 1], the drop-in for ``REM.reachability``;
@@ -210,7 +209,7 @@ class TDM:
         tau_int = torch.as_tensor(rng.integers(0, self.max_tau + 1, size=n), device=self.device)
         tau, tau_next = self._tau(tau_int, n), self._tau((tau_int - 1).clamp(min=0), n)
         distance = (next_obs - goal).abs().sum(-1)
-        self.distance_mean = self.distance_mean + (distance.detach().mean().double().cpu() - self.distance_mean) * (
+        self.distance_mean = self.distance_mean + (distance.detach().mean().double() - self.distance_mean) * (
             n / (self.distance_count + n))
         self.distance_count += n
         self.obs_normalizer.update(obs)
@@ -259,4 +258,4 @@ class TDM:
             getattr(self, name).load_state_dict(state[name])
         self.total_updates, self.max_tau = int(state["total_updates"]), int(state["max_tau"])
         self.distance_count = int(state["distance_count"])
-        self.distance_mean = torch.tensor(float(state["distance_mean"]), dtype=torch.float64)
+        self.distance_mean = torch.tensor(float(state["distance_mean"]), dtype=torch.float64, device=self.device)
