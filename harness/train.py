@@ -158,30 +158,47 @@ def experiment_identity(config: RunConfig) -> RunConfig:
     return dataclasses.replace(config, budget=dataclasses.replace(config.budget, diagnose_episodes=0, diagnose_grid=0))
 
 
-def config_differences(saved: dict, new: dict, prefix: str = "", limit: int = 4) -> list[str]:
-    """The first ``limit`` keys whose values differ, as "key (folder: a, now: b)", nested keys dotted."""
+def config_differences(saved: dict, new: dict, prefix: str = "", limit: int | None = 4) -> list[str]:
+    """The first ``limit`` (None: all) keys whose values differ, as "key (folder: a, now: b)", nested keys dotted."""
     found = []
     for key in saved.keys() | new.keys():
         a, b = saved.get(key), new.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
-            found += config_differences(a, b, f"{prefix}{key}.", limit)
+            found += config_differences(a, b, f"{prefix}{key}.", None)
         elif a != b:
             found.append(f"{prefix}{key} (folder: {a}, now: {b})")
     return sorted(found)[:limit]
 
 
+def _dotted_keys(data: dict, prefix: str = "") -> set[str]:
+    keys = set()
+    for key, value in data.items():
+        keys.add(f"{prefix}{key}")
+        if isinstance(value, dict):
+            keys |= _dotted_keys(value, f"{prefix}{key}.")
+    return keys
+
+
 def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunConfig:
-    """A new run writes its config; ``--resume`` checks that the folder holds the same experiment."""
+    """A new run writes its config; ``--resume`` checks that the folder holds the same experiment.
+
+    An option the folder's config.yaml predates is not a difference: ``config_from_dict`` gives
+    it the value that reproduces how the folder's run trained, and the run resumes with that
+    (a changed default must not refuse every older folder)."""
     import yaml
 
     if folder.exists():
-        saved = config_from_dict(yaml.safe_load((folder.path / CONFIG).read_text()))
+        raw = yaml.safe_load((folder.path / CONFIG).read_text())
+        saved = config_from_dict(raw)
         if not resume:
             raise RunError(f"{folder.path} already holds a run; pass --resume to continue it or choose another --out")
-        if experiment_identity(saved) != experiment_identity(config):
-            differences = config_differences(experiment_identity(saved).to_dict(), experiment_identity(config).to_dict())
+        written = _dotted_keys(raw)
+        differences = [line for line in config_differences(experiment_identity(saved).to_dict(),
+                                                           experiment_identity(config).to_dict(), limit=None)
+                       if line.split(" (")[0] in written]
+        if differences:
             raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one in "
-                           f"{'; '.join(differences)}); resume with the same options (a --config file that sets "
+                           f"{'; '.join(differences[:4])}); resume with the same options (a --config file that sets "
                            "the folder's values), or choose another --out")
         return saved
     if resume and not folder.path.exists():

@@ -393,3 +393,17 @@ def test_a_refused_resume_names_what_differs(tmp_path):
                                        r"td3.gamma \(folder: 0.98, now: 0.9\)\); resume with the same options"):
         prepare_folder(folder, other, resume=True)
     assert prepare_folder(folder, config, resume=True) == config
+
+
+def test_an_option_the_folder_predates_does_not_refuse_its_resume(tmp_path):
+    config = build_config("td3-her", "push", "pybullet", 0, "smoke")
+    folder = RunFolder(tmp_path / "run")
+    prepare_folder(folder, config, resume=False)
+    saved = yaml.safe_load((folder.path / "config.yaml").read_text())
+    del saved["drm"]["anneal"], saved["final_goal_reward"]  # written before these options existed
+    (folder.path / "config.yaml").write_text(yaml.safe_dump(saved, sort_keys=False))
+    resumed = prepare_folder(folder, config, resume=True)  # the current defaults differ from the folder's
+    assert resumed.drm.anneal == "absolute" and resumed.final_goal_reward == "latent"  # the folder's run, as it trained
+    other = dataclasses.replace(config, td3=dataclasses.replace(config.td3, gamma=0.9))
+    with pytest.raises(RunError, match=r"td3.gamma \(folder: 0.98, now: 0.9\)\); resume"):
+        prepare_folder(folder, other, resume=True)  # what the folder did write still counts
