@@ -176,7 +176,7 @@ class DRGRL(PursuesTheGoal, Method):
                               f"{spec.image_size} px; set both to the same size")
         self.config, self.spec, self.settings = config, spec, config.drgrl
         torch.manual_seed(seed)
-        self.drm = DRM(config.drm)
+        self.drm = DRM(config.drm, train_steps=config.budget.representation_steps)
         self.drm_optimizers = self.drm.optimizers()
         self.n_slots = self.settings.slots
         self.slot_width = 3 + config.drm.z_what

@@ -85,7 +85,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     torch.manual_seed(args.seed)
     held_out = images_to_tensor(images[rng.choice(len(images), 128, replace=False)])
-    drm = DRM(dataclasses.replace(defaults, sigma=args.sigma, **overrides))
+    drm = DRM(dataclasses.replace(defaults, sigma=args.sigma, **overrides), train_steps=args.steps)
     optimizers = drm.optimizers()
     red = (held_out[:, 0] - held_out[:, 1] > 0.3)[:, None]
     median = images_to_tensor(np.median(images[::4], axis=0, keepdims=True).astype(np.uint8))

@@ -277,7 +277,9 @@ def config_from_dict(data: dict) -> RunConfig:
     data.setdefault("final_goal_reward", "latent")  # ... and measured the goal on the whole latent
     drm = data.get("drm")
     if isinstance(drm, dict) and "robot_keypoint" not in drm:  # ... and its robot latent was z^{ro,m} alone
-        data["drm"] = {**drm, "robot_keypoint": False}
+        drm = data["drm"] = {**drm, "robot_keypoint": False}
+    if isinstance(drm, dict) and "anneal" not in drm:  # ... and annealed over SPACE's lengths, whatever the budget
+        data["drm"] = {**drm, "anneal": "absolute"}
     planner = data.get("planner")
     if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
         planner = dict(planner)

@@ -102,7 +102,7 @@ class REPlan(PursuesSubgoals, Method):
     # -- hooks the ablations (replan/ablations.py) override ------------------------------------------
     def _init_representation(self) -> None:
         """Build the encoder and set ``latent_dim``: DRM and its optimisers."""
-        self.drm = DRM(self.config.drm)
+        self.drm = DRM(self.config.drm, train_steps=self.config.budget.representation_steps)
         self.drm_optimizers = self.drm.optimizers()
         self.latent_dim = self.drm.robot_latent_dim + 2 * self.spec.n_objects
 

@@ -40,7 +40,15 @@ Choices where the paper is silent (each a field of DRMConfig):
     object branch's KL weight rises 0 -> 1 over ``object_kl_warmup_steps``; without these no cell
     turns on. The foreground learns at 1e-3 (SPACE: 1e-5 over 100k+ steps, too slow for the
     budgets here);
-  * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE;
+  * a z^pres prior annealed from 0.1 to 0.01 and a Gumbel temperature from 2.5 to 0.5, as SPACE.
+    SPACE's lengths (temperature over 20,000 steps, prior over 4,000) are for its long runs; with
+    ``anneal: budget`` (the default) a DRM trained for fewer steps than the temperature's length
+    (``DRM(config, train_steps=...)``, the budget's DRM steps) shrinks both lengths by the same
+    factor, so the temperature reaches its end at the last training step and the prior its end at
+    a fifth of the way, as in SPACE's proportions: inference (``sample=False``) thresholds z^pres
+    as if annealed, and a 3,000-step DRM would otherwise stop at temperature 2.2. The warm-ups stay
+    in absolute steps: they count how long the glimpses need to learn, not where training ends.
+    ``anneal: absolute`` keeps SPACE's lengths whatever the budget;
   * ``where_warmup_steps`` (0, off, by default; ours, not SPACE's): before that step every box is
     held at its cell's centre and the prior's scale in training, so z^where's posterior waits at
     its prior instead of drifting while the glimpses learn what to draw;
@@ -87,7 +95,10 @@ from torch import nn
 from torch.distributions import Normal, RelaxedBernoulli, kl_divergence
 
 from rlcore.conv import Decoder, VectorEncoder, conv_encoder, images_to_tensor
+from rlcore.errors import ConfigError
 from rlcore.registry import config_section
+
+ANNEAL_MODES = ("budget", "absolute")  # DRMConfig.anneal
 
 
 @config_section("drm")
@@ -143,10 +154,28 @@ class DRMConfig:
     # 0.17-0.33 over diagnose's robot sweep); the centroid is a position, so its distances do
     # (docs/results.md, "The robot latent")
     robot_keypoint: bool = True
+    # "budget": the annealing lengths shrink to fit the DRM's training steps (the module docstring);
+    # "absolute": SPACE's lengths as given, whatever the budget
+    anneal: str = "budget"
+
+    def __post_init__(self):
+        if self.anneal not in ANNEAL_MODES:
+            raise ConfigError(f"drm.anneal must be one of {', '.join(ANNEAL_MODES)}, got {self.anneal!r}")
 
     @property
     def grid(self) -> int:
         return self.image_size // self.cell_px
+
+
+def anneal_lengths(config: DRMConfig, train_steps: int | None) -> tuple[int, int]:
+    """The (temperature, z^pres prior) annealing lengths in steps for a DRM trained ``train_steps``
+    steps: with ``anneal: budget`` and fewer steps than the temperature's length, both shrink by
+    ``train_steps / tau_anneal_steps``; otherwise the config's own."""
+    tau, pres = config.tau_anneal_steps, config.pres_anneal_steps
+    if config.anneal != "budget" or train_steps is None or train_steps >= tau:
+        return tau, pres
+    factor = train_steps / tau
+    return max(1, round(tau * factor)), max(1, round(pres * factor))
 
 
 def _linear(start: float, end: float, step: int, steps: int) -> float:
@@ -174,9 +203,13 @@ class DRMOutput:
 
 
 class DRM(nn.Module):
-    def __init__(self, config: DRMConfig = DRMConfig()):
+    def __init__(self, config: DRMConfig = DRMConfig(), train_steps: int | None = None):
+        """``train_steps``: how many steps this DRM will train (the budget's), which sets the
+        annealing lengths under ``anneal: budget`` (:func:`anneal_lengths`); None keeps the config's."""
         super().__init__()
         c = self.config = config
+        self.train_steps = train_steps
+        self.tau_anneal_steps, self.pres_anneal_steps = anneal_lengths(config, train_steps)
         G, n_cells = c.grid, c.grid * c.grid
         self.n_cells = n_cells
         # background and robot branches
@@ -264,8 +297,8 @@ class DRM(nn.Module):
         B, _, H, W = images.shape
         N, g = self.n_cells, c.glimpse_px
         step = int(self.step)
-        tau = _linear(c.tau_start, c.tau_end, step, c.tau_anneal_steps)
-        pres_prior = _linear(c.pres_prior_start, c.pres_prior_end, step, c.pres_anneal_steps)
+        tau = _linear(c.tau_start, c.tau_end, step, self.tau_anneal_steps)
+        pres_prior = _linear(c.pres_prior_start, c.pres_prior_end, step, self.pres_anneal_steps)
 
         def draw(mu, std):
             return mu + std * torch.randn_like(std) if sample else mu
@@ -554,7 +587,7 @@ def restart_drm(drm: DRM, optimizers) -> None:
     its step at 0 (the warm-ups and annealing start again) and its optimisers' moments cleared;
     ``drm.restarts`` counts the restarts."""
     restarts = int(drm.restarts) + 1
-    drm.load_state_dict(DRM(drm.config).state_dict())
+    drm.load_state_dict(DRM(drm.config, drm.train_steps).state_dict())
     drm.restarts.fill_(restarts)
     for optimizer in optimizers:
         optimizer.state.clear()

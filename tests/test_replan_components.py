@@ -663,3 +663,33 @@ def test_the_robot_keypoint_is_the_decoded_masks_centroid_and_its_own_latent_par
     saved = RunConfig(method="replan").to_dict()
     del saved["drm"]["robot_keypoint"]
     assert config_from_dict(saved).drm.robot_keypoint is False  # a run folder from before the option
+
+
+def test_drm_anneals_within_its_budget_unless_told_to_keep_spaces_lengths():
+    from harness.budgets import BUDGETS
+    from harness.config import build_config
+    from replan.drm import DRM, DRMConfig, anneal_lengths
+    from rlcore.errors import ConfigError
+
+    assert anneal_lengths(DRMConfig(), 3000) == (3000, 600)  # SPACE's 20,000 and 4,000, shrunk alike
+    assert anneal_lengths(DRMConfig(), 100_000) == (20_000, 4_000)  # a budget longer than SPACE's keeps them
+    assert anneal_lengths(DRMConfig(anneal="absolute"), 3000) == (20_000, 4_000)
+    assert anneal_lengths(DRMConfig(), None) == (20_000, 4_000)
+
+    small = dict(image_size=32, cell_px=16, glimpse_px=8)
+    images = torch.rand(2, 3, 32, 32)
+    for anneal, tau_at_end in (("budget", 0.5), ("absolute", 2.5 - 2.0 * 300 / 20_000)):
+        drm = DRM(DRMConfig(**small, anneal=anneal), train_steps=300)
+        drm.step.fill_(300)  # the budget's last step
+        losses = drm(images).losses
+        assert float(losses["tau"]) == pytest.approx(tau_at_end)
+        assert float(losses["pres_prior"]) == pytest.approx(0.01 if anneal == "budget" else 0.1 - 0.09 * 300 / 4000)
+
+    spec = EnvSpec(image_size=64, action_dim=2, horizon=100, n_objects=1)
+    method = make_method(RunConfig(method="replan", budget=BUDGETS["quick"]), spec)
+    assert (method.drm.tau_anneal_steps, method.drm.pres_anneal_steps) == (3000, 600)  # quick's 3,000 DRM steps
+    saved = RunConfig(method="replan").to_dict()
+    del saved["drm"]["anneal"]
+    assert config_from_dict(saved).drm.anneal == "absolute"  # a run folder from before the option
+    with pytest.raises(ConfigError, match="drm.anneal must be one of budget, absolute"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"drm": {"anneal": "linear"}})
