@@ -112,7 +112,7 @@ class REPlan(PursuesSubgoals, Method):
         if self.config.final_goal_reward != "objects" or not self.spec.n_objects:
             return None
         weights = np.zeros(self.latent_dim, dtype=np.float32)
-        for name, part in self._latent_parts().items():
+        for name, part in self.latent_parts().items():
             weights[part] = float(name.startswith("object"))
         return weights
 
@@ -165,7 +165,7 @@ class REPlan(PursuesSubgoals, Method):
         found_objects = not self.spec.n_objects or metrics["object_prototypes"] > 0
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            parts = self._latent_parts()
+            parts = self.latent_parts()
             metrics.update(self._scale_parts(parts if found_objects else
                                              {k: v for k, v in parts.items() if not k.startswith("object")}))
         metrics.update(decomposition_health(self.drm.encode(images_to_tensor(images[:64]))))
@@ -194,13 +194,13 @@ class REPlan(PursuesSubgoals, Method):
         targets = [1.0 / robot_parts if name.startswith("robot") else 1.0 for name in parts]
         self.latent_scale = part_scales(self.pool, list(parts.values()), self.rng, targets=targets)
         self.pool = self.pool * self.latent_scale
-        return {f"latent_scale_{name}": float(self.latent_scale[part][0]) for name, part in self._latent_parts().items()}
+        return {f"latent_scale_{name}": float(self.latent_scale[part][0]) for name, part in self.latent_parts().items()}
 
     def _freeze(self) -> None:
         self.frozen = True
         freeze(self.drm)
 
-    def _latent_parts(self) -> dict[str, slice]:
+    def latent_parts(self) -> dict[str, slice]:
         """The latent's parts by name: ``robot`` (z^{ro,m}), ``robot_keypoint`` (its mask's centroid,
         with ``drm.robot_keypoint``), then ``object<i>`` (each object's z^{obj,where}: x, y)."""
         mask, robot = self.config.drm.z_ro_mask, self.drm.robot_latent_dim

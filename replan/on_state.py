@@ -46,13 +46,13 @@ class REPlanOnState(REPlan):
         self._freeze()
         self.pool = self.encode(images)
         if self.config.latent_scaling == "parts":
-            metrics.update({f"state/{k}": v for k, v in self._scale_parts(self._latent_parts()).items()})
+            metrics.update({f"state/{k}": v for k, v in self._scale_parts(self.latent_parts()).items()})
         return metrics
 
     def _freeze(self) -> None:
         self.frozen = True
 
-    def _latent_parts(self) -> dict[str, slice]:
+    def latent_parts(self) -> dict[str, slice]:
         robot, *objects = self.true_state.parts
         return {"robot": robot, **{f"object{i}": part for i, part in enumerate(objects)}}
 

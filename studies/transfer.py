@@ -28,7 +28,7 @@ Alignment (the paper's sim-to-real recipe, Sec. IV-G): "a simple linear mapping 
 representations with the same pose and object representations with the same position". K paired
 states (``paired_states``, K = ``PAIRS`` by default) are rendered by both simulators and encoded;
 a linear map with bias from B's latents to A's is fitted by least squares per part of the latent
-(``latent_parts``: DRM's robot latent z^{ro,m}, and each object's z^{obj,where}; a latent without
+(``latent_parts``: DRM's robot latent, z^{ro,m} with its keypoint, and each object's z^{obj,where}; a latent without
 parts, a VAE's, is one part), and the policy is evaluated in B end to end with the map applied to
 every encoded latent (``AlignedMethod``: observations and goal images alike).
 
@@ -268,16 +268,18 @@ def fit_linear_map(source: np.ndarray, target: np.ndarray, ridge: float = RIDGE)
 
 
 def latent_parts(method) -> dict[str, slice]:
-    """The parts of a method's latent the map treats separately: DRM's robot latent z^{ro,m} and
-    each object's z^{obj,where} (REPlan's ``state_latent``), or the whole latent (no parts)."""
+    """The parts of a method's latent the map treats separately: the robot (REPlan's robot parts
+    together: z^{ro,m} and its keypoint) and each object's z^{obj,where}, as the method's own
+    ``latent_parts`` lays them out; the whole latent for a latent without a DRM robot branch."""
     drm = getattr(method, "drm", None)
-    n_objects = method.spec.n_objects
-    if drm is not None and drm.config.robot_branch and method.latent_dim == drm.robot_latent_dim + 2 * n_objects:
-        robot = drm.robot_latent_dim
-        parts = {"robot": slice(0, robot)}
-        parts.update({f"object {i}": slice(robot + 2 * i, robot + 2 * i + 2) for i in range(n_objects)})
-        return parts
-    return {"latent": slice(0, method.latent_dim)}
+    if drm is None or not drm.config.robot_branch or not hasattr(method, "latent_parts"):
+        return {"latent": slice(0, method.latent_dim)}
+    own = method.latent_parts()
+    robot = [part for name, part in own.items() if name.startswith("robot")]
+    parts = {"robot": slice(robot[0].start, robot[-1].stop)}
+    parts.update({f"object {name.removeprefix('object')}": part for name, part in own.items()
+                  if name.startswith("object")})
+    return parts
 
 
 @dataclass

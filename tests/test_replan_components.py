@@ -655,11 +655,11 @@ def test_the_robot_keypoint_is_the_decoded_masks_centroid_and_its_own_latent_par
     spec = EnvSpec(image_size=64, action_dim=2, horizon=100, n_objects=1)
     method = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=True)), spec)
     assert method.latent_dim == 12
-    assert method._latent_parts() == {"robot": slice(0, 8), "robot_keypoint": slice(8, 10), "object0": slice(10, 12)}
+    assert method.latent_parts() == {"robot": slice(0, 8), "robot_keypoint": slice(8, 10), "object0": slice(10, 12)}
     np.testing.assert_array_equal(method.final_goal_weights, [0] * 10 + [1] * 2)  # the goal measures the object
     assert make_method(RunConfig(method="replan"), spec).latent_dim == 12  # on by default
     no_keypoint = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=False)), spec)
-    assert no_keypoint.latent_dim == 10 and list(no_keypoint._latent_parts()) == ["robot", "object0"]
+    assert no_keypoint.latent_dim == 10 and list(no_keypoint.latent_parts()) == ["robot", "object0"]
     saved = RunConfig(method="replan").to_dict()
     del saved["drm"]["robot_keypoint"]
     assert config_from_dict(saved).drm.robot_keypoint is False  # a run folder from before the option

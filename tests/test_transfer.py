@@ -205,3 +205,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, args, m
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "runs").exists(), "nothing is trained before the input is checked"
+
+
+def test_the_alignment_maps_the_robot_parts_together_and_each_object_alone():
+    from harness.config import RunConfig
+    from harness.train import make_method
+    from rlcore.method import EnvSpec
+    from studies.transfer import latent_parts
+
+    spec = EnvSpec(image_size=64, action_dim=2, horizon=100, n_objects=2)
+    replan = make_method(RunConfig(method="replan"), spec)  # z^{ro,m} (8), its keypoint (2), two objects
+    assert latent_parts(replan) == {"robot": slice(0, 10), "object 0": slice(10, 12), "object 1": slice(12, 14)}
+    rig = make_method(RunConfig(method="rig"), spec)  # a VAE's latent has no parts
+    assert latent_parts(rig) == {"latent": slice(0, rig.latent_dim)}
