@@ -30,6 +30,7 @@ COLUMNS = [
     ("DRM from", "config", "drm_from", "{}"),
     ("DRM overrides", "config", "drm_overrides", "{}"),
     ("DRM restarts made", "eval", "drm_restarts", "{:.0f}"),
+    ("other settings changed", "config", "other_overrides", "{}"),
     ("success", "eval", "success_rate", "{:.0%}"),
     ("final dist (m)", "eval", "final_distance", "{:.3f}"),
     ("env steps", "eval", "env_steps", "{:,}"),
@@ -117,6 +118,8 @@ def load_run(folder: str | Path) -> dict[str, dict]:
         source = provenance.get("drm_init")
         config["drm_from"] = f"{source['task']}, {source['sim']}, s{source['seed']}" if source else "scratch"
         config["drm_overrides"] = drm_overrides(config)
+    if "budget" in config and "method" in config:
+        config["other_overrides"] = other_overrides(config)
     return {"eval": result, "diagnose": diagnose, "config": config}
 
 
@@ -131,6 +134,35 @@ def drm_overrides(config: dict) -> str:
         return "-"
     defaults = dataclasses.asdict(build_config(config["method"], config["task"], config["sim"], 0, budget).drm)
     changed = [f"{key}={value}" for key, value in config["drm"].items() if key in defaults and value != defaults[key]]
+    return ", ".join(changed) or "defaults"
+
+
+# written by every run but not a setting of its experiment, or shown in a column of their own
+_NOT_SETTINGS = {"method", "task", "sim", "seed", "num_envs", "sim_backend", "representation", "drm", "drm_init_from",
+                 "latent_scaling", "exploration_object_starts", "exploration_goal_start_probability"}
+
+
+def other_overrides(config: dict) -> str:
+    """The run's settings outside DRM that differ from today's defaults for its method, task and
+    budget, as "section.field=value, ..." ("defaults" when none do): what makes an ablation run
+    differ from the method's own. The budget's fields that follow from its env steps are not listed
+    (its env steps are); fields that a run folder lacks (it predates them) are not compared."""
+    from harness.config import BUDGETS, ENV_STEP_DERIVED, build_config
+
+    budget = str(config["budget"]["name"]).split("+")[0]
+    if budget not in BUDGETS:
+        return "-"
+    defaults = build_config(config["method"], config["task"], config["sim"], 0, budget).to_dict()
+    changed = []
+    for key, value in config.items():
+        if key in _NOT_SETTINGS or key not in defaults:
+            continue
+        if isinstance(value, dict) and isinstance(defaults[key], dict):
+            changed += [f"{key}.{field}={v}" for field, v in value.items()
+                        if field in defaults[key] and v != defaults[key][field]
+                        and not (key == "budget" and field in {"name", *ENV_STEP_DERIVED})]
+        elif value != defaults[key]:
+            changed.append(f"{key}={value}")
     return ", ".join(changed) or "defaults"
 
 

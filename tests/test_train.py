@@ -156,6 +156,25 @@ def test_report_names_the_drm_settings_a_run_changed(tmp_path, capsys):
     assert [row[column] for row in cells] == ["start_or_goal (goal 0.75)", "start_or_goal"]
 
 
+def test_report_names_the_other_settings_an_ablation_run_changed(tmp_path, capsys):
+    row = {"epoch": 1, "env_steps": 200, "wall_s": 60.0, "eval/success_rate": 0.0, "eval/final_distance": 0.2}
+    for name, overrides in [("ablation", {"planner": {"n_subgoals": 0}, "curiosity_enabled": False,
+                                          "budget": {"env_steps": 140_000}, "drm": {"sigma": 0.1}}),
+                            ("stock", None)]:
+        run = tmp_path / name
+        run.mkdir()
+        config = build_config("replan", "push", "pybullet", 0, "quick", overrides=overrides)
+        (run / "config.yaml").write_text(config_to_yaml(config))
+        (run / "metrics.jsonl").write_text(json.dumps(row) + "\n")
+    assert main(["report", str(tmp_path / "ablation"), str(tmp_path / "stock")]) == 0
+    table = capsys.readouterr().out.strip().splitlines()
+    header = [c.strip() for c in next(line for line in table if line.startswith("| method")).split("|")]
+    column = header.index("other settings changed")
+    # the env steps, not the epochs and updates that follow from them; DRM's in its own column
+    assert [[c.strip() for c in line.split("|")][column] for line in table[-2:]] == [
+        "budget.env_steps=140000, curiosity_enabled=False, planner.n_subgoals=0", "defaults"]
+
+
 def test_report_lists_a_run_stopped_before_its_first_evaluation_by_its_diagnostics(tmp_path, capsys):
     run = tmp_path / "stopped"
     run.mkdir()
