@@ -107,6 +107,10 @@ class REPlanNoDRM(REPlan):
         """The VAE's latent has no object part: every goal is measured on the whole latent."""
         return None
 
+    def subgoal_parts(self) -> dict:
+        """No robot or object columns to count reaching by: the VAE's latent is one part."""
+        return {}
+
     def encode(self, images: np.ndarray) -> np.ndarray:
         """The VAE's posterior means."""
         return self.vae.encode_images(images)

@@ -96,6 +96,7 @@ class REPlan(PursuesSubgoals, Method):
         self._planners: list[CEMPlanner] = []
         self._memories: list[EpisodicCuriosity] = []
         self._goal = self._current = None
+        self._subgoal_columns = None
         self.frozen = False
         self.latent_scale = np.ones(self.latent_dim, dtype=np.float32)  # set when DRM is frozen
 
@@ -209,6 +210,16 @@ class REPlan(PursuesSubgoals, Method):
             parts["robot_keypoint"] = slice(mask, robot)
         parts.update({f"object{i}": slice(robot + 2 * i, robot + 2 * i + 2) for i in range(self.spec.n_objects)})
         return parts
+
+    def subgoal_parts(self) -> dict[str, np.ndarray]:
+        """The robot's columns and the objects' (``PursuesSubgoals``: which of them a subgoal missed)."""
+        if self._subgoal_columns is None:
+            parts = self.latent_parts()
+            columns = {"robot": [], "objects": []}
+            for name, part in parts.items():
+                columns["robot" if name.startswith("robot") else "objects"] += range(part.start, part.stop)
+            self._subgoal_columns = {name: np.array(c) for name, c in columns.items() if c}
+        return self._subgoal_columns
 
     @torch.no_grad()
     def encode(self, images: np.ndarray) -> np.ndarray:

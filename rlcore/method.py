@@ -28,6 +28,7 @@ its own (env step, render, encode, act, curiosity).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 from abc import ABC, abstractmethod
@@ -197,10 +198,18 @@ class PursuesSubgoals:
       start-goal distance of the start, or every one as near the goal (the piles a planner makes
       when it games its score);
     - ``charts/subgoals_reached_share``: subgoal segments in which the latent came within
-      ``NEAR_SHARE`` of the hop's length (its distance at the segment's start) of the subgoal.
+      ``NEAR_SHARE`` of the hop's length (its distance at the segment's start) of the subgoal;
+    - ``charts/subgoals_reached_share_<part>`` for each group of latent columns that
+      ``subgoal_parts`` names (REPlan: ``robot`` and ``objects``): the same, over that part's
+      columns alone, with the same radius, so a missed subgoal says whether the arm or the
+      objects missed it.
     """
 
     NEAR_SHARE = 0.2
+
+    def subgoal_parts(self) -> dict[str, np.ndarray]:
+        """Groups of latent columns whose reaching is also counted alone (none by default)."""
+        return {}
 
     def policy_goals(self, targets: np.ndarray, final: bool) -> np.ndarray:
         """What the policy is conditioned on when pursuing ``targets`` (N, D): the subgoals, or the
@@ -222,6 +231,7 @@ class PursuesSubgoals:
             if explore:
                 self._hop = np.where(remaining > 0, np.linalg.norm(self._current - z, axis=-1), np.nan)
                 self._closest = np.full(len(z), np.inf)
+                self._closest_parts = {name: np.full(len(z), np.inf) for name in self.subgoal_parts()}
         goals = self.policy_goals(self._current.copy(), self._pursuing_goal)
         action = self.td3.select_action(z, goals, rng if explore else None)
         return action, goals
@@ -240,14 +250,20 @@ class PursuesSubgoals:
         if t == 0:  # an episode's first plan (below) starts the tracking
             return
         self._closest = np.minimum(self._closest, np.linalg.norm(self._current - z, axis=-1))
+        for name, columns in self.subgoal_parts().items():
+            gap = np.linalg.norm(self._current[:, columns] - z[:, columns], axis=-1)
+            self._closest_parts[name] = np.minimum(self._closest_parts[name], gap)
         if t % self.segment == 0:
             pursued = ~np.isnan(self._hop)
+            radius = self.NEAR_SHARE * self._hop[pursued]
             self._plan_counts["subgoals"] += int(pursued.sum())
-            self._plan_counts["reached"] += int((self._closest[pursued] <= self.NEAR_SHARE * self._hop[pursued]).sum())
+            self._plan_counts["reached"] += int((self._closest[pursued] <= radius).sum())
+            for name, closest in self._closest_parts.items():
+                self._plan_counts[f"reached_{name}"] += int((closest[pursued] <= radius).sum())
 
     @functools.cached_property
     def _plan_counts(self) -> dict[str, int]:
-        return dict.fromkeys(("plans", "trivial", "subgoals", "reached"), 0)
+        return collections.Counter(dict.fromkeys(("plans", "trivial", "subgoals", "reached"), 0))
 
     def plan_metrics(self) -> dict[str, float]:
         """The shares since the last call (training episodes only), then start counting again."""
@@ -256,5 +272,7 @@ class PursuesSubgoals:
             metrics["charts/trivial_plan_share"] = counts["trivial"] / counts["plans"]
         if counts["subgoals"]:
             metrics["charts/subgoals_reached_share"] = counts["reached"] / counts["subgoals"]
+            for name in self.subgoal_parts():
+                metrics[f"charts/subgoals_reached_share_{name}"] = counts[f"reached_{name}"] / counts["subgoals"]
         del self._plan_counts  # counting starts again
         return metrics

@@ -151,6 +151,16 @@ def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_e
     assert method.plan_metrics() == {"charts/trivial_plan_share": 0.5, "charts/subgoals_reached_share": 0.5}
     assert method.plan_metrics() == {}  # counting starts again
 
+    # by part (column 0 "x", column 1 "y"), with the whole hop's radius: env 1 now keeps its x on
+    # its subgoal's while its y wanders off, so its x part is reached and the subgoal is not
+    method.subgoal_parts = lambda: {"x": np.array([0]), "y": np.array([1])}
+    path[1], path[2] = [[0.3, 0.0], [0.05, 0.5]], [[0.48, 0.0], [0.05, 0.6]]
+    method.start_episodes(np.array(path[0]), goal)
+    for t in range(4):
+        method.act(np.array(path[t]), t, True, np.random.default_rng(0))
+    assert method.plan_metrics() == {"charts/trivial_plan_share": 0.5, "charts/subgoals_reached_share": 0.5,
+                                     "charts/subgoals_reached_share_x": 1.0, "charts/subgoals_reached_share_y": 0.5}
+
 
 # --- curiosity ---------------------------------------------------------------------------------
 def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
@@ -656,6 +666,8 @@ def test_the_robot_keypoint_is_the_decoded_masks_centroid_and_its_own_latent_par
     method = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=True)), spec)
     assert method.latent_dim == 12
     assert method.latent_parts() == {"robot": slice(0, 8), "robot_keypoint": slice(8, 10), "object0": slice(10, 12)}
+    columns = method.subgoal_parts()  # the robot's parts together, for counting reached subgoals
+    assert list(columns["robot"]) == list(range(10)) and list(columns["objects"]) == [10, 11]
     np.testing.assert_array_equal(method.final_goal_weights, [0] * 10 + [1] * 2)  # the goal measures the object
     assert make_method(RunConfig(method="replan"), spec).latent_dim == 12  # on by default
     no_keypoint = make_method(RunConfig(method="replan", drm=DRMConfig(robot_keypoint=False)), spec)
