@@ -37,7 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 import sims
-from harness.config import RunConfig, config_from_dict, config_to_yaml
+from harness.config import RunConfig, build_config, config_from_dict, config_to_yaml
 from harness.drm_warm_start import DRMSource, WarmStartError, load_drm_source, warm_start
 from harness.methods import method_info
 from harness.run_folder import (
@@ -170,32 +170,36 @@ def config_differences(saved: dict, new: dict, prefix: str = "", limit: int | No
     return sorted(found)[:limit]
 
 
-def _dotted_keys(data: dict, prefix: str = "") -> set[str]:
-    keys = set()
-    for key, value in data.items():
-        keys.add(f"{prefix}{key}")
-        if isinstance(value, dict):
-            keys |= _dotted_keys(value, f"{prefix}{key}.")
-    return keys
+def _settings_chosen(config: RunConfig) -> set[str]:
+    """The dotted keys of ``config`` that differ from today's defaults for its method, task,
+    simulator, seed and budget: what its command chose (overrides, --representation, ...)."""
+    defaults = build_config(config.method, config.task, config.sim, config.seed, config.budget.name.split("+")[0],
+                            config.num_envs)
+    return {line.split(" (")[0] for line in config_differences(defaults.to_dict(), config.to_dict(), limit=None)}
 
 
 def prepare_folder(folder: RunFolder, config: RunConfig, resume: bool) -> RunConfig:
-    """A new run writes its config; ``--resume`` checks that the folder holds the same experiment.
+    """A new run writes its config; ``--resume`` continues the folder's experiment and refuses a
+    command that asks for another one.
 
-    An option the folder's config.yaml predates is not a difference: ``config_from_dict`` gives
-    it the value that reproduces how the folder's run trained, and the run resumes with that
-    (a changed default must not refuse every older folder)."""
+    Another experiment is another method, task, simulator, seed or budget, or a setting the command
+    chose (one that differs from today's defaults) that the folder's run did not use. A setting the
+    command leaves at today's default is the folder's own: a default changed since the folder was
+    written, or an option the folder predates (``config_from_dict`` gives it the value that
+    reproduces how the run trained), does not refuse it, and the run resumes as it trained."""
     import yaml
 
     if folder.exists():
-        raw = yaml.safe_load((folder.path / CONFIG).read_text())
-        saved = config_from_dict(raw)
+        saved = config_from_dict(yaml.safe_load((folder.path / CONFIG).read_text()))
         if not resume:
             raise RunError(f"{folder.path} already holds a run; pass --resume to continue it or choose another --out")
-        written = _dotted_keys(raw)
+        compared = _settings_chosen(config) | {"method", "task", "sim", "seed"}
         differences = [line for line in config_differences(experiment_identity(saved).to_dict(),
                                                            experiment_identity(config).to_dict(), limit=None)
-                       if line.split(" (")[0] in written]
+                       if line.split(" (")[0] in compared]
+        saved_budget, budget = saved.budget.name.split("+")[0], config.budget.name.split("+")[0]
+        if saved_budget != budget:
+            differences.insert(0, f"budget ({saved_budget} in the folder, now {budget})")
         if differences:
             raise RunError(f"{folder.path} holds a different experiment (its config.yaml differs from this one in "
                            f"{'; '.join(differences[:4])}); resume with the same options (a --config file that sets "

@@ -414,15 +414,21 @@ def test_a_refused_resume_names_what_differs(tmp_path):
     assert prepare_folder(folder, config, resume=True) == config
 
 
-def test_an_option_the_folder_predates_does_not_refuse_its_resume(tmp_path):
+def test_resume_continues_the_folders_experiment_and_refuses_only_what_the_command_chose(tmp_path):
     config = build_config("td3-her", "push", "pybullet", 0, "smoke")
     folder = RunFolder(tmp_path / "run")
     prepare_folder(folder, config, resume=False)
     saved = yaml.safe_load((folder.path / "config.yaml").read_text())
     del saved["drm"]["anneal"], saved["final_goal_reward"]  # written before these options existed
+    saved["td3"]["gamma"] = 0.95  # and when the default was another
     (folder.path / "config.yaml").write_text(yaml.safe_dump(saved, sort_keys=False))
-    resumed = prepare_folder(folder, config, resume=True)  # the current defaults differ from the folder's
+    resumed = prepare_folder(folder, config, resume=True)  # the command leaves them at today's defaults
     assert resumed.drm.anneal == "absolute" and resumed.final_goal_reward == "latent"  # the folder's run, as it trained
-    other = dataclasses.replace(config, td3=dataclasses.replace(config.td3, gamma=0.9))
-    with pytest.raises(RunError, match=r"td3.gamma \(folder: 0.98, now: 0.9\)\); resume"):
-        prepare_folder(folder, other, resume=True)  # what the folder did write still counts
+    assert resumed.td3.gamma == 0.95
+    chosen = dataclasses.replace(config, td3=dataclasses.replace(config.td3, gamma=0.9))
+    with pytest.raises(RunError, match=r"td3.gamma \(folder: 0.95, now: 0.9\)\); resume"):
+        prepare_folder(folder, chosen, resume=True)  # a setting the command chose still counts
+    with pytest.raises(RunError, match=r"budget \(smoke in the folder, now quick\)"):
+        prepare_folder(folder, build_config("td3-her", "push", "pybullet", 0, "quick"), resume=True)
+    with pytest.raises(RunError, match=r"seed \(folder: 0, now: 1\)"):
+        prepare_folder(folder, build_config("td3-her", "push", "pybullet", 1, "smoke"), resume=True)
