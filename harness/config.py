@@ -280,6 +280,9 @@ def config_from_dict(data: dict) -> RunConfig:
         drm = data["drm"] = {**drm, "robot_keypoint": False}
     if isinstance(drm, dict) and "anneal" not in drm:  # ... and annealed over SPACE's lengths, whatever the budget
         data["drm"] = {**drm, "anneal": "absolute"}
+    curiosity = data.get("curiosity")
+    if isinstance(curiosity, dict) and "reset_each_episode" not in curiosity:  # ... and cleared its memory each episode
+        data["curiosity"] = {**curiosity, "reset_each_episode": True}
     planner = data.get("planner")
     if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
         planner = dict(planner)

@@ -7,8 +7,9 @@
   the remaining subgoals from the current latent to the goal latent with REM's reachability; the
   policy pursues the first one; the last segment pursues the goal itself. Candidate subgoals are
   projected onto the nearest latent of a state seen so far (the data manifold).
-- Curiosity (Eq. 10-11): one episodic memory per environment, reset at each episode's start; the
-  bonus is stored with the transition.
+- Curiosity (Eq. 10-11): one memory per environment, kept across episodes (``curiosity.
+  reset_each_episode`` clears it at each episode's start instead); the bonus is stored with the
+  transition.
 - Policy (Eq. 12): TD3 + HER on latents, reward -||z_{t+1} - z_g||_1 + b; HER relabels with future
   achieved latents and with generated goals drawn from the latents of seen states.
 - What the reward measures (``RunConfig.final_goal_reward``, a choice the paper does not discuss):

@@ -5,9 +5,16 @@
 where R is REM's reachability probability. A latent enters the memory when its bonus exceeds the
 novelty threshold (b > 0); when the memory is full a new latent replaces a random old one (with
 probability ``replace_p``; the paper says "with a random probability" and gives no value, so it
-is a config option, 1.0 by default). An empty memory gives the maximal bonus beta. The memory is
-reset at the start of every episode, as in episodic curiosity (Savinov et al., 2019); set
-``reset_each_episode=False`` to keep it across episodes.
+is a config option, 1.0 by default). An empty memory gives the maximal bonus beta.
+
+The memory persists across episodes (``reset_each_episode: false``, the default): a memory that
+overflows, as the paper's does, outlives an episode of 100-200 steps that adds a few latents,
+and a latent is then new when no state of an earlier episode is reachable from it. With
+``reset_each_episode: true`` it is cleared at each episode's start, as in episodic curiosity
+(Savinov et al., 2019), and "new" means far in time from this episode's earlier states. Measured
+on trained REPlan runs (``experiments/curiosity_signal.py``, docs/results.md "What the curiosity
+bonus marks"), neither bonus follows how new the puck's position is (Spearman -0.12 per episode,
++0.08 persistent), so the default follows the paper's description.
 
 The bonus is computed once, at collection time, and stored with the transition (it depends on the
 memory's contents then and cannot be recomputed at relabel time). ``bonuses`` computes it for N
@@ -32,7 +39,7 @@ class CuriosityConfig:
     capacity: int = 200
     novelty_threshold: float = 0.0
     replace_p: float = 1.0
-    reset_each_episode: bool = True
+    reset_each_episode: bool = False  # the memory persists across episodes (the module docstring)
 
 
 class EpisodicCuriosity:

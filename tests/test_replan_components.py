@@ -179,8 +179,12 @@ def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
     for k in range(10):  # capacity is 3: random replacement keeps the size bounded
         cm.bonus(np.array([10.0 * (k + 2), 0.0]))
     assert cm.size == 3
-    cm.reset()
-    assert cm.size == 0
+    cm.reset()  # a new episode: the memory persists by default
+    assert cm.size == 3
+    episodic = EpisodicCuriosity(reach, 2, CuriosityConfig(capacity=3, reset_each_episode=True), seed=0)
+    episodic.bonus(np.zeros(2))
+    episodic.reset()
+    assert episodic.size == 0
 
 
 def test_curiosity_for_n_environments_in_one_call_equals_one_environment_at_a_time():
