@@ -89,19 +89,20 @@ def test_a_finished_grid_is_not_rerun(local_sweep, capsys):
 def test_a_failing_run_is_retried_once_then_reported_and_the_grid_goes_on(local_sweep, tmp_path, capsys):
     out = tmp_path / "failing"
     shutil.copytree(local_sweep, out)
-    # rig-s0: unfinished, and its config.yaml is another experiment's (as after changing --config
-    # between two sweeps), so resuming it fails every time; replan-s0: unfinished, resumable
+    # rig-s0: unfinished, and its config.yaml is another experiment's (another seed, as after
+    # renaming folders between two sweeps), so resuming it fails every time; replan-s0:
+    # unfinished, resumable
     broken = out / "push-pybullet" / "rig-s0"
     (broken / "eval.json").unlink()
     config = yaml.safe_load((broken / "config.yaml").read_text())
-    (broken / "config.yaml").write_text(yaml.safe_dump({**config, "random_action_p": 0.5}, sort_keys=False))
+    (broken / "config.yaml").write_text(yaml.safe_dump({**config, "seed": 7}, sort_keys=False))
     (out / "push-pybullet" / "replan-s0" / "eval.json").unlink()
 
     assert _sweep(out, "--workers", "1") == 1
     err = capsys.readouterr().err
     log = (broken / "train.log").read_text()
     assert "=== sweep attempt 1 (resume)" in log and "=== sweep attempt 2 (resume)" in log
-    assert "holds a different experiment" in log and "random_action_p (folder: 0.5, now: 0.06)" in log
+    assert "holds a different experiment" in log and "seed (folder: 7, now: 0)" in log
     assert "push-pybullet/rig-s0: failed (exit 2), retrying once" in err
     assert f"push-pybullet/rig-s0: FAILED twice (exit 2); log {broken / 'train.log'}" in err
     assert "holds a different experiment" in err  # the log's last lines are shown
