@@ -22,6 +22,8 @@ import pybullet
 import pytest
 
 import sims
+from sims.backend import JOINT_NAMES
+from sims.sapien_backend import CAMERA_UID
 
 SIMS = ["pybullet", "sapien"]
 VARIANTS = ["light", "full"]
@@ -86,8 +88,10 @@ def test_raw_simulator_step_and_render(benchmark, env, joint_targets):
                                   **backend._light)
     else:
         ms_env = backend.maniskill_env
-        camera = backend._sensor.camera
-        joints = backend._physx_joints
+        camera = ms_env.scene.sensors[CAMERA_UID].camera
+        (articulation,) = ms_env.scene.sub_scenes[0].get_all_articulations()
+        active = articulation.get_active_joints()  # SAPIEN's own joints, named <scene>-<robot>_<joint>
+        joints = [next(j for j in active if j.name.endswith("_" + name)) for name in JOINT_NAMES]
 
         def raw():
             for joint, target in zip(joints, next(targets)):

@@ -54,6 +54,13 @@ column naming each line's source file and list values as JSON.
 (results folder, method, seed) with the run's settings, final and best evaluation, how many
 evaluations reached a goal, wall-clock, the code commit and the command (``config.command``);
 ``--curves-csv`` adds every evaluation of every seed (episodes, env steps, success, final distance).
+``benchmarks``: the JSON that pytest-benchmark writes (``--benchmark-json=FILE``), one row per
+benchmark: the file, its test and parameters, mean / median / standard deviation in milliseconds,
+rounds, calls per second, ``extra_info``, and two ratios of the mean to the fastest mean in the same
+file (whose benchmarks ran in one process on one machine, so these are the numbers to read):
+``ratio_in_test``, among the same test function's parameters (e.g. ours / gemm_floor), and
+``ratio_in_params``, among the tests run with the same parameters (e.g. env step / raw step); then the machine (``machine_info``: node, CPU brand, cores) and the
+commit it ran at.
 """
 
 from __future__ import annotations
@@ -276,6 +283,32 @@ def cmd_td3_her(args) -> None:
                   curves)
 
 
+# -- benchmarks ------------------------------------------------------------------------------------
+
+def cmd_benchmarks(args) -> None:
+    rows = []
+    for path in map(Path, args.files):
+        data = json.loads(path.read_text())
+        machine, commit = data.get("machine_info", {}), data.get("commit_info", {})
+        fastest: dict[tuple, float] = {}
+        for bench in data["benchmarks"]:
+            test, params = bench["name"].split("[")[0], json.dumps(bench.get("params") or {})
+            for key in (("test", test), ("params", params)):
+                fastest[key] = min(fastest.get(key, float("inf")), bench["stats"]["mean"])
+        for bench in data["benchmarks"]:
+            stats, test, params = bench["stats"], bench["name"].split("[")[0], json.dumps(bench.get("params") or {})
+            rows.append({"file": path.name, "test": test, "params": params,
+                         "mean_ms": stats["mean"] * 1e3, "median_ms": stats["median"] * 1e3,
+                         "stddev_ms": stats["stddev"] * 1e3, "rounds": stats["rounds"], "ops": stats["ops"],
+                         "ratio_in_test": stats["mean"] / fastest[("test", test)],
+                         "ratio_in_params": stats["mean"] / fastest[("params", params)],
+                         "extra_info": json.dumps(bench.get("extra_info") or {}),
+                         "datetime": data.get("datetime"), "cpu": machine.get("cpu", {}).get("brand_raw"),
+                         "cores": machine.get("cpu", {}).get("count"), "code_commit": commit.get("id"),
+                         "dirty": commit.get("dirty")})
+    write_csv(args.csv, list(rows[0]), rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
@@ -296,6 +329,10 @@ def main() -> None:
     p.add_argument("--csv", required=True)
     p.add_argument("--curves-csv", help="also every evaluation point")
     p.set_defaults(func=cmd_td3_her)
+    p = sub.add_parser("benchmarks", help="pytest-benchmark JSON files as one CSV")
+    p.add_argument("files", nargs="+")
+    p.add_argument("--csv", required=True)
+    p.set_defaults(func=cmd_benchmarks)
     args = parser.parse_args()
     args.func(args)
 
