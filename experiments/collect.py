@@ -26,6 +26,8 @@ run in the repository root, puts them back in place):
   before ``eval.json`` kept it, found from the goal seeds as ``replan-bench compare`` does,
   ``studies.compare.goal_start_distances``) and ``goals_closer_1cm`` (goals whose final distance
   is at least 1 cm below their start distance);
+* ``ms_per_env_step:STAGE``: the run's time per RL env step by stage (``eval.json``'s
+  ``ms_per_env_step``; ``total`` is their sum), where the run recorded it;
 * every key of the runs' ``diagnose.json`` (``studies/diagnose.py``), raw;
 * as ``replan-bench report`` reads them: ``latent_scaling``, ``exploration_object_starts`` (a
   folder that predates either ran with ``none`` and ``task``), ``drm_from`` (where a DRM started,
@@ -170,7 +172,7 @@ def cmd_runs(args) -> None:
     from studies.compare import goal_start_distances
     from studies.report import ReportError, load_run
 
-    rows, goal_rows, eval_rows, diagnose_keys, repr_keys, diff_keys = [], [], [], [], [], []
+    rows, goal_rows, eval_rows, diagnose_keys, repr_keys, diff_keys, time_keys = [], [], [], [], [], [], []
     for folder in map(Path, args.folders):
         try:
             loaded = load_run(folder)
@@ -193,6 +195,9 @@ def cmd_runs(args) -> None:
         if starts and finals:
             row["start_distance"] = sum(starts) / len(starts)
             row["goals_closer_1cm"] = sum(f <= s - CLOSER_M for s, f in zip(starts, finals))
+        for stage, ms in (result.get("ms_per_env_step") or {}).items():
+            row[f"ms_per_env_step:{stage}"] = ms
+            _add(time_keys, f"ms_per_env_step:{stage}")
         for key, value in diagnose.items():
             if key not in ("task", "sim", "spearman", "reward_parts"):  # the last two: report's formatted pairs
                 row[key] = value
@@ -223,7 +228,7 @@ def cmd_runs(args) -> None:
                                   "env_steps": point.get("env_steps"), "success_rate": point["eval/success_rate"],
                                   "final_distance": point.get("eval/final_distance"),
                                   "rem_accuracy_heldout": point.get("charts/rem_accuracy_heldout")})
-    write_csv(args.csv, ["run", *EVAL_KEYS, *diagnose_keys, "latent_scaling", "exploration_object_starts", "drm_from",
+    write_csv(args.csv, ["run", *EVAL_KEYS, *time_keys, *diagnose_keys, "latent_scaling", "exploration_object_starts", "drm_from",
                          "drm_overrides", *repr_keys, *diff_keys, *PROVENANCE_KEYS], rows)
     if args.goals_csv:
         write_csv(args.goals_csv, list(goal_rows[0]), goal_rows)
