@@ -87,6 +87,7 @@ class REPlan(PursuesSubgoals, Method):
         torch.manual_seed(seed)
         self.n_subgoals = config.planner.n_subgoals
         self.segment = max(1, spec.horizon // (self.n_subgoals + 1))
+        self.advance_on_reach = config.planner.advance_on_reach
         self._init_representation()
         self.final_goal_weights = self._final_goal_weights()
         self.rem = self._make_rem()
@@ -276,7 +277,8 @@ class REPlan(PursuesSubgoals, Method):
     def policy_goals(self, targets: np.ndarray, final: bool) -> np.ndarray:
         if self.final_goal_weights is None:
             return targets
-        return np.concatenate([targets, np.full((len(targets), 1), float(final), dtype=np.float32)], axis=1)
+        flags = np.broadcast_to(np.asarray(final, dtype=np.float32), (len(targets),))[:, None]
+        return np.concatenate([targets, flags], axis=1)
 
     def latent_reward(self, achieved, goal):
         """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final."""

@@ -54,6 +54,9 @@ class PlannerConfig:
     init_std: float = 1.0
     min_std: float = 0.05
     objective: str = "log_product"  # one of OBJECTIVES (the module docstring)
+    # acting: move to the next subgoal once the current one is reached, not only after t_n steps
+    # (rlcore.method.PursuesSubgoals); off: every subgoal is pursued for its whole segment
+    advance_on_reach: bool = False
 
     def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
         if self.objective not in OBJECTIVES:

@@ -191,6 +191,10 @@ class PursuesSubgoals:
     """Acting with a planner (REPlan, LEAP): at the start of each of the N+1 segments of
     ``self.segment`` steps the policy's goal becomes the first subgoal of a fresh plan
     (``self.subgoal_plan(i, z, remaining)``), the last segment's the goal itself (Algorithm 1).
+    With ``advance_on_reach`` a row moves on as soon as it comes within ``NEAR_SHARE`` of the hop's
+    length of its subgoal (replanning the rest from there), so t_n is the most a hop may take (the
+    paper's "maximum horizon between adjacent subgoals") and the time a reached subgoal leaves over
+    goes to the goal; each row keeps its own schedule.
 
     Over the training episodes it also counts how the plans serve the policy (``plan_metrics``,
     logged each epoch; distances are Euclidean in the planner's latent):
@@ -206,35 +210,61 @@ class PursuesSubgoals:
     """
 
     NEAR_SHARE = 0.2
+    advance_on_reach = False  # a method sets it from its config (REPlan: planner.advance_on_reach)
 
     def subgoal_parts(self) -> dict[str, np.ndarray]:
         """Groups of latent columns whose reaching is also counted alone (none by default)."""
         return {}
 
-    def policy_goals(self, targets: np.ndarray, final: bool) -> np.ndarray:
-        """What the policy is conditioned on when pursuing ``targets`` (N, D): the subgoals, or the
-        goal itself when ``final``; the latents as they are unless a method adds columns."""
+    def policy_goals(self, targets: np.ndarray, final) -> np.ndarray:
+        """What the policy is conditioned on when pursuing ``targets`` (N, D): each row's subgoal, or
+        the goal itself where ``final`` (one bool, or one per row); the latents as they are unless a
+        method adds columns."""
         return targets
 
     def act(self, z, t, explore, rng):
-        if explore:
-            self._follow_subgoals(z, t)
-        if t % self.segment == 0:
-            remaining = self.n_subgoals - t // self.segment
-            self._pursuing_goal = remaining <= 0
+        if t == 0:
+            self._start_schedule(len(z))
+        gap = np.linalg.norm(self._current - z, axis=-1)
+        if t > 0:
+            self._follow_subgoals(z, gap)
+        pursuing = ~np.isnan(self._hop)
+        reached = pursuing & (gap <= self.NEAR_SHARE * np.where(pursuing, self._hop, 0.0))
+        due = (t >= self._due) | (self.advance_on_reach & reached)
+        if due.any():
+            if explore and t > 0:
+                self._count_segments(due & pursuing)
             with self.timer.stage("plan"):
-                for i in range(len(z)):
-                    plan = self.subgoal_plan(i, z[i], remaining) if remaining > 0 else None
-                    self._current[i] = plan[0] if plan is not None else self._goal[i]
-                    if explore and plan is not None:
-                        self._count_plan(z[i], plan, self._goal[i])
-            if explore:
-                self._hop = np.where(remaining > 0, np.linalg.norm(self._current - z, axis=-1), np.nan)
-                self._closest = np.full(len(z), np.inf)
-                self._closest_parts = {name: np.full(len(z), np.inf) for name in self.subgoal_parts()}
-        goals = self.policy_goals(self._current.copy(), self._pursuing_goal)
+                for i in np.flatnonzero(due):
+                    self._next_target(i, z[i], t, explore)
+        goals = self.policy_goals(self._current.copy(), self._pursuing_goal.copy())
         action = self.td3.select_action(z, goals, rng if explore else None)
         return action, goals
+
+    def _start_schedule(self, n: int) -> None:
+        self._left = np.full(n, self.n_subgoals)  # subgoals each row has still to pursue
+        self._due = np.zeros(n, dtype=np.int64)  # the step at which each row's next target is chosen
+        self._pursuing_goal = np.zeros(n, dtype=bool)
+        self._hop = np.full(n, np.nan)  # distance to the subgoal when it was set; NaN: the goal
+        self._closest = np.full(n, np.inf)
+        self._closest_parts = {name: np.full(n, np.inf) for name in self.subgoal_parts()}
+
+    def _next_target(self, i: int, z: np.ndarray, t: int, explore: bool) -> None:
+        """Row ``i``'s next target: the first subgoal of a fresh plan for its remaining subgoals, or,
+        once none remain, the goal itself, pursued to the episode's end."""
+        plan = self.subgoal_plan(i, z, int(self._left[i])) if self._left[i] > 0 else None
+        if plan is None:
+            self._current[i], self._hop[i], self._due[i] = self._goal[i], np.nan, np.iinfo(np.int64).max
+        else:
+            self._current[i] = plan[0]
+            self._hop[i], self._due[i] = np.linalg.norm(plan[0] - z), t + self.segment
+            self._left[i] -= 1
+            if explore:
+                self._count_plan(z, plan, self._goal[i])
+        self._pursuing_goal[i] = plan is None
+        self._closest[i] = np.inf
+        for closest in self._closest_parts.values():
+            closest[i] = np.inf
 
     def _count_plan(self, z, plan, goal) -> None:
         span = float(np.linalg.norm(goal - z))
@@ -245,21 +275,20 @@ class PursuesSubgoals:
         self._plan_counts["plans"] += 1
         self._plan_counts["trivial"] += int(piled)
 
-    def _follow_subgoals(self, z, t) -> None:
-        """Track how near each environment comes to its subgoal; at a segment's end, count it."""
-        if t == 0:  # an episode's first plan (below) starts the tracking
-            return
-        self._closest = np.minimum(self._closest, np.linalg.norm(self._current - z, axis=-1))
+    def _follow_subgoals(self, z, gap) -> None:
+        """Track how near each row has come to its subgoal (``gap``: its distance now)."""
+        self._closest = np.minimum(self._closest, gap)
         for name, columns in self.subgoal_parts().items():
-            gap = np.linalg.norm(self._current[:, columns] - z[:, columns], axis=-1)
-            self._closest_parts[name] = np.minimum(self._closest_parts[name], gap)
-        if t % self.segment == 0:
-            pursued = ~np.isnan(self._hop)
-            radius = self.NEAR_SHARE * self._hop[pursued]
-            self._plan_counts["subgoals"] += int(pursued.sum())
-            self._plan_counts["reached"] += int((self._closest[pursued] <= radius).sum())
-            for name, closest in self._closest_parts.items():
-                self._plan_counts[f"reached_{name}"] += int((closest[pursued] <= radius).sum())
+            part_gap = np.linalg.norm(self._current[:, columns] - z[:, columns], axis=-1)
+            self._closest_parts[name] = np.minimum(self._closest_parts[name], part_gap)
+
+    def _count_segments(self, ended: np.ndarray) -> None:
+        """Count the subgoal segments of the rows ``ended`` (whose subgoal is being replaced)."""
+        radius = self.NEAR_SHARE * self._hop[ended]
+        self._plan_counts["subgoals"] += int(ended.sum())
+        self._plan_counts["reached"] += int((self._closest[ended] <= radius).sum())
+        for name, closest in self._closest_parts.items():
+            self._plan_counts[f"reached_{name}"] += int((closest[ended] <= radius).sum())
 
     @functools.cached_property
     def _plan_counts(self) -> dict[str, int]:

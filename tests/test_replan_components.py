@@ -162,6 +162,43 @@ def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_e
                                      "charts/subgoals_reached_share_x": 1.0, "charts/subgoals_reached_share_y": 0.5}
 
 
+
+def test_advance_on_reach_moves_a_row_to_its_next_target_once_its_subgoal_is_reached():
+    from rlcore.method import PursuesSubgoals
+    from rlcore.stage_timer import StageTimer
+
+    class Planner(PursuesSubgoals):  # one subgoal, pursued for at most 3 steps, then the goal
+        segment, n_subgoals, timer = 3, 1, StageTimer()
+
+        def __init__(self, advance):
+            self.advance_on_reach = advance
+            self.td3 = type("Policy", (), {"select_action": lambda _, z, g, rng: np.zeros((len(z), 2))})()
+
+        def start_episodes(self, z, z_goal):
+            self._goal, self._current = z_goal.copy(), z_goal.copy()
+
+        def subgoal_plan(self, i, z, remaining):
+            return np.array([[0.5, 0.0]])
+
+    goal = np.array([[1.0, 0.0], [1.0, 0.0]])
+    # row 0 is on its subgoal at step 1; row 1 never comes near it
+    path = [[[0.0, 0.0], [0.0, 0.0]], [[0.48, 0.0], [0.0, 0.3]], [[0.6, 0.0], [0.0, 0.4]],
+            [[0.8, 0.0], [0.0, 0.5]]]
+    targets = {}
+    for advance in (False, True):
+        method = Planner(advance)
+        method.start_episodes(np.array(path[0]), goal)
+        targets[advance] = [method.act(np.array(z), t, True, np.random.default_rng(0))[1] for t, z in enumerate(path)]
+        assert method.plan_metrics() == {"charts/trivial_plan_share": 0.0, "charts/subgoals_reached_share": 0.5}
+    subgoal = np.array([0.5, 0.0])
+    for t in range(3):  # without it both rows pursue the subgoal for the whole segment
+        np.testing.assert_allclose(targets[False][t], [subgoal, subgoal])
+    np.testing.assert_allclose(targets[False][3], goal)
+    np.testing.assert_allclose(targets[True][0], [subgoal, subgoal])
+    for t in (1, 2):  # with it row 0 pursues the goal from the step it reached its subgoal
+        np.testing.assert_allclose(targets[True][t], [goal[0], subgoal])
+    np.testing.assert_allclose(targets[True][3], goal)
+
 # --- curiosity ---------------------------------------------------------------------------------
 def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
     def reach(z, memory):
