@@ -46,7 +46,9 @@ run in the repository root, puts them back in place):
 reset seed, start and final object-goal distance, success. ``--evals-csv``: one row per (run,
 evaluation during training), from ``metrics.jsonl`` (what ``replan-bench compare``'s learning
 curves plot): epoch, env steps, success rate, mean final distance, and REM's logged held-out
-accuracy at that epoch where the method has a REM.
+accuracy at that epoch where the method has a REM. ``--epochs-csv``: one row per (run, epoch), from
+``metrics.jsonl``: env steps and every ``charts/`` and ``train/`` value logged that epoch (plans,
+subgoals reached, REM accuracy, moved-object share, curiosity bonus, training success).
 
 ``lines``: JSON lines (what ``drm_discovery_probe.py``, ``rem_ceiling.py`` and the other probes
 print, one line per measurement) as one CSV, the union of their fields as columns, a ``file``
@@ -173,6 +175,7 @@ def cmd_runs(args) -> None:
     from studies.report import ReportError, load_run
 
     rows, goal_rows, eval_rows, diagnose_keys, repr_keys, diff_keys, time_keys = [], [], [], [], [], [], []
+    epoch_rows, epoch_keys = [], ["run", "epoch", "env_steps"]
     for folder in map(Path, args.folders):
         try:
             loaded = load_run(folder)
@@ -222,6 +225,12 @@ def cmd_runs(args) -> None:
         metrics = folder / "metrics.jsonl"
         for line in (metrics.read_text().splitlines() if metrics.is_file() else []):
             point = json.loads(line) if line.strip() else {}
+            logged = {k: v for k, v in point.items() if k.startswith(("charts/", "train/"))}
+            if logged:
+                epoch_rows.append({"run": row["run"], "epoch": point.get("epoch"), "env_steps": point.get("env_steps"),
+                                   **logged})
+                for key in logged:
+                    _add(epoch_keys, key)
             if "eval/success_rate" in point:
                 eval_rows.append({"run": row["run"], "method": result["method"], "task": result["task"],
                                   "sim": result["sim"], "seed": result["seed"], "epoch": point.get("epoch"),
@@ -234,6 +243,8 @@ def cmd_runs(args) -> None:
         write_csv(args.goals_csv, list(goal_rows[0]), goal_rows)
     if args.evals_csv:
         write_csv(args.evals_csv, list(eval_rows[0]), eval_rows)
+    if args.epochs_csv:
+        write_csv(args.epochs_csv, epoch_keys, epoch_rows)
 
 
 # -- lines -----------------------------------------------------------------------------------------
@@ -323,6 +334,7 @@ def main() -> None:
     p.add_argument("--csv", required=True)
     p.add_argument("--goals-csv", help="also one row per (run, evaluation goal)")
     p.add_argument("--evals-csv", help="also one row per (run, evaluation during training)")
+    p.add_argument("--epochs-csv", help="also one row per (run, epoch): its charts/ and train/ values")
     p.set_defaults(func=cmd_runs)
     p = sub.add_parser("lines", help="JSON-lines files as one CSV")
     p.add_argument("files", nargs="+")
