@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         for arm in args.arms:
             run_arm(root, arm, args.sims, args.seeds, args.workers)
     command = "python benchmarks/recipe_ablation.py --root ROOT --table-only" + (
-        f" --sims {' '.join(args.sims)}" if args.sims != ["pybullet"] else "")
+        f" --sims {' '.join(args.sims)}" if args.sims != ["pybullet"] else "") + (
+        f" --seeds {' '.join(map(str, args.seeds))}" if args.seeds != [0, 1, 2] else "")
     print(write_table(root, args.arms, args.sims, args.seeds, command))
     return 0
 
