@@ -31,7 +31,7 @@ SIZE = 64
 def _ours(sim):
     env = sims.make("push", sim=sim, obs_mode="rgb")
     env.reset(seed=0)
-    return env, lambda action: env.step(action)
+    return env, env.step
 
 
 def _pushcube():
@@ -49,8 +49,7 @@ def _pushcube():
 
 
 def _panda_push():
-    panda_gym = pytest.importorskip("panda_gym", reason="panda-gym is the bench extra: pip install -e '.[bench]'")
-    del panda_gym
+    pytest.importorskip("panda_gym", reason="panda-gym is the bench extra: pip install -e '.[bench]'")
     env = gym.make("PandaPush-v3", render_mode="rgb_array", render_width=SIZE, render_height=SIZE)
     env.reset(seed=0)
 

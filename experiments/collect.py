@@ -63,8 +63,8 @@ benchmark: the file, its test and parameters, mean / median / standard deviation
 rounds, calls per second, ``extra_info``, and two ratios of the mean to the fastest mean in the same
 file (whose benchmarks ran in one process on one machine, so these are the numbers to read):
 ``ratio_in_test``, among the same test function's parameters (e.g. ours / gemm_floor), and
-``ratio_in_params``, among the tests run with the same parameters (e.g. env step / raw step); then the machine (``machine_info``: node, CPU brand, cores) and the
-commit it ran at.
+``ratio_in_params``, among the tests run with the same parameters (e.g. env step / raw step);
+then when it ran, the CPU and its cores (``machine_info``) and the commit it ran at.
 """
 
 from __future__ import annotations
@@ -306,13 +306,13 @@ def cmd_benchmarks(args) -> None:
     for path in map(Path, args.files):
         data = json.loads(path.read_text())
         machine, commit = data.get("machine_info", {}), data.get("commit_info", {})
+        benches = [(b, b["name"].split("[")[0], json.dumps(b.get("params") or {})) for b in data["benchmarks"]]
         fastest: dict[tuple, float] = {}
-        for bench in data["benchmarks"]:
-            test, params = bench["name"].split("[")[0], json.dumps(bench.get("params") or {})
+        for bench, test, params in benches:
             for key in (("test", test), ("params", params)):
                 fastest[key] = min(fastest.get(key, float("inf")), bench["stats"]["mean"])
-        for bench in data["benchmarks"]:
-            stats, test, params = bench["stats"], bench["name"].split("[")[0], json.dumps(bench.get("params") or {})
+        for bench, test, params in benches:
+            stats = bench["stats"]
             rows.append({"file": path.name, "test": test, "params": params,
                          "mean_ms": stats["mean"] * 1e3, "median_ms": stats["median"] * 1e3,
                          "stddev_ms": stats["stddev"] * 1e3, "rounds": stats["rounds"], "ops": stats["ops"],

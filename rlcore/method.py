@@ -226,25 +226,24 @@ class PursuesSubgoals:
         if t == 0:
             self._start_schedule(len(z))
         gap = np.linalg.norm(self._current - z, axis=-1)
-        if t > 0:
+        if explore and t > 0:
             self._follow_subgoals(z, gap)
-        pursuing = ~np.isnan(self._hop)
-        reached = pursuing & (gap <= self.NEAR_SHARE * np.where(pursuing, self._hop, 0.0))
-        due = (t >= self._due) | (self.advance_on_reach & reached)
+        due = t >= self._due
+        if self.advance_on_reach:
+            due |= gap <= self.NEAR_SHARE * self._hop  # False where the goal is pursued (hop NaN)
         if due.any():
             if explore and t > 0:
-                self._count_segments(due & pursuing)
+                self._count_segments(due & ~np.isnan(self._hop))
             with self.timer.stage("plan"):
                 for i in np.flatnonzero(due):
                     self._next_target(i, z[i], t, explore)
-        goals = self.policy_goals(self._current.copy(), self._pursuing_goal.copy())
+        goals = self.policy_goals(self._current.copy(), np.isnan(self._hop))
         action = self.td3.select_action(z, goals, rng if explore else None)
         return action, goals
 
     def _start_schedule(self, n: int) -> None:
         self._left = np.full(n, self.n_subgoals)  # subgoals each row has still to pursue
         self._due = np.zeros(n, dtype=np.int64)  # the step at which each row's next target is chosen
-        self._pursuing_goal = np.zeros(n, dtype=bool)
         self._hop = np.full(n, np.nan)  # distance to the subgoal when it was set; NaN: the goal
         self._closest = np.full(n, np.inf)
         self._closest_parts = {name: np.full(n, np.inf) for name in self.subgoal_parts()}
@@ -261,7 +260,6 @@ class PursuesSubgoals:
             self._left[i] -= 1
             if explore:
                 self._count_plan(z, plan, self._goal[i])
-        self._pursuing_goal[i] = plan is None
         self._closest[i] = np.inf
         for closest in self._closest_parts.values():
             closest[i] = np.inf

@@ -121,27 +121,33 @@ def test_cem_projects_candidates_onto_the_data_manifold():
     assert all(any(np.allclose(p, m) for m in manifold) for p in plan), f"subgoal left the manifold: {plan}"
 
 
-def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_episodes():
+def _one_subgoal_planner(segment: int, plans: np.ndarray, advance_on_reach: bool = False):
+    """A ``PursuesSubgoals`` with one subgoal per episode, ``plans[i]`` for row i, and a policy
+    that does nothing: what its schedule and counts do, without a planner or a network."""
     from rlcore.method import PursuesSubgoals
     from rlcore.stage_timer import StageTimer
 
-    class Planner(PursuesSubgoals):  # two segments of 2 steps: one subgoal, then the goal
-        segment, n_subgoals, timer = 2, 1, StageTimer()
-
-        def __init__(self, plans):
-            self.plans = plans
-            self.td3 = type("Policy", (), {"select_action": lambda _, z, g, rng: np.zeros((len(z), 2))})()
+    class Planner(PursuesSubgoals):
+        n_subgoals, timer = 1, StageTimer()
+        td3 = type("Policy", (), {"select_action": lambda _, z, g, rng: np.zeros((len(z), 2))})()
 
         def start_episodes(self, z, z_goal):
             self._goal, self._current = z_goal.copy(), z_goal.copy()
 
         def subgoal_plan(self, i, z, remaining):
-            return self.plans[i][None]
+            return plans[i][None]
 
+    planner = Planner()
+    planner.segment, planner.advance_on_reach = segment, advance_on_reach
+    return planner
+
+
+def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_episodes():
     goal = np.array([[1.0, 0.0], [1.0, 0.0]])
-    # env 0 plans a real subgoal (0.5, 0) and reaches it; env 1 piles its subgoal on the start, and
-    # its latent wanders off it, so that subgoal counts as not reached
-    method = Planner(np.array([[0.5, 0.0], [0.05, 0.0]]))
+    # two segments of 2 steps: one subgoal, then the goal. Env 0 plans a real subgoal (0.5, 0) and
+    # reaches it; env 1 piles its subgoal on the start, and its latent wanders off it, so that
+    # subgoal counts as not reached
+    method = _one_subgoal_planner(2, np.array([[0.5, 0.0], [0.05, 0.0]]))
     path = {0: [[0.0, 0.0], [0.0, 0.0]], 1: [[0.3, 0.0], [0.0, 0.5]], 2: [[0.48, 0.0], [0.0, 0.6]],
             3: [[0.8, 0.0], [0.0, 0.7]]}
     for explore in (True, False):  # an evaluation episode counts for nothing
@@ -161,32 +167,15 @@ def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_e
     assert method.plan_metrics() == {"charts/trivial_plan_share": 0.5, "charts/subgoals_reached_share": 0.5,
                                      "charts/subgoals_reached_share_x": 1.0, "charts/subgoals_reached_share_y": 0.5}
 
-
-
 def test_advance_on_reach_moves_a_row_to_its_next_target_once_its_subgoal_is_reached():
-    from rlcore.method import PursuesSubgoals
-    from rlcore.stage_timer import StageTimer
-
-    class Planner(PursuesSubgoals):  # one subgoal, pursued for at most 3 steps, then the goal
-        segment, n_subgoals, timer = 3, 1, StageTimer()
-
-        def __init__(self, advance):
-            self.advance_on_reach = advance
-            self.td3 = type("Policy", (), {"select_action": lambda _, z, g, rng: np.zeros((len(z), 2))})()
-
-        def start_episodes(self, z, z_goal):
-            self._goal, self._current = z_goal.copy(), z_goal.copy()
-
-        def subgoal_plan(self, i, z, remaining):
-            return np.array([[0.5, 0.0]])
-
     goal = np.array([[1.0, 0.0], [1.0, 0.0]])
-    # row 0 is on its subgoal at step 1; row 1 never comes near it
+    # one subgoal, pursued for at most 3 steps, then the goal; row 0 is on its subgoal at step 1,
+    # row 1 never comes near it
     path = [[[0.0, 0.0], [0.0, 0.0]], [[0.48, 0.0], [0.0, 0.3]], [[0.6, 0.0], [0.0, 0.4]],
             [[0.8, 0.0], [0.0, 0.5]]]
     targets = {}
     for advance in (False, True):
-        method = Planner(advance)
+        method = _one_subgoal_planner(3, np.array([[0.5, 0.0], [0.5, 0.0]]), advance_on_reach=advance)
         method.start_episodes(np.array(path[0]), goal)
         targets[advance] = [method.act(np.array(z), t, True, np.random.default_rng(0))[1] for t, z in enumerate(path)]
         assert method.plan_metrics() == {"charts/trivial_plan_share": 0.0, "charts/subgoals_reached_share": 0.5}
@@ -198,6 +187,7 @@ def test_advance_on_reach_moves_a_row_to_its_next_target_once_its_subgoal_is_rea
     for t in (1, 2):  # with it row 0 pursues the goal from the step it reached its subgoal
         np.testing.assert_allclose(targets[True][t], [goal[0], subgoal])
     np.testing.assert_allclose(targets[True][3], goal)
+
 
 # --- curiosity ---------------------------------------------------------------------------------
 def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
