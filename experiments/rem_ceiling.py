@@ -100,7 +100,12 @@ def last_rem_episodes(run: str, method, config, scene, n: int) -> np.ndarray:
     """The newest ``n`` latent trajectories of the run's checkpointed replay buffer."""
     buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
                              achieved_dim=method.latent_dim)
-    buffer.load_state_dict(RunFolder(run).load_checkpoint()["buffer"])
+    folder = RunFolder(run)
+    checkpoint = folder.load_checkpoint()
+    if "buffer" in checkpoint:  # a run folder from before the replay files
+        buffer.load_state_dict(checkpoint["buffer"])
+    else:
+        folder.load_replay(buffer, checkpoint["state"]["replay_episodes"])
     return buffer.latest_observations(n)
 
 

@@ -4,7 +4,10 @@
       config.yaml        the resolved RunConfig (compared on --resume)
       provenance.json    package and simulator versions, dt, seed, git commit, task file hash
       metrics.jsonl      one JSON object per epoch (also in tb/ for TensorBoard)
-      checkpoint.pt      the latest resumable state (written after every epoch)
+      checkpoint.pt      the latest resumable state (written after every epoch), all but the replay buffer
+      replay/            the replay buffer's episodes, one file per checkpoint of the episodes added
+                         since the one before (``<first>-<stop>.npz``, numbered as added); files
+                         whose episodes the buffer has since overwritten are deleted
       representation.json  the representation's measures when it was frozen (DRM: cells on, masks'
                          shares, object prototypes, restarts made), before any RL epoch
       eval.json          the final evaluation on the fixed goal set
@@ -14,7 +17,11 @@
 
 Every file is written to a temporary name and renamed into place (atomic on POSIX), so an
 interrupted run leaves the previous version of each file, never half of one. ``metrics.jsonl``
-is rewritten, not appended, when a resumed run drops the epochs after its checkpoint.
+is rewritten, not appended, when a resumed run drops the epochs after its checkpoint. A
+checkpoint writes its replay file first and ``checkpoint.pt`` second, which counts the episodes
+saved; a resumed run reads the replay files up to that count and deletes any written after it.
+Saving only what is new keeps a checkpoint's cost flat as the buffer fills, where saving the
+whole buffer every epoch costs more with every epoch until the ring is full.
 """
 
 from __future__ import annotations
@@ -27,12 +34,16 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
+
 from harness.machine import machine_description
 from rlcore.atomic import atomic_path, write_text
+from rlcore.her import HERReplayBuffer
 from sims.scene import file_sha256
 from sims.vector import resolve_sim_backend
 
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
+REPLAY = "replay"
 REPRESENTATION = "representation.json"
 LOCK = "train.lock"
 
@@ -78,6 +89,10 @@ def provenance(task_file: Path, scene, seed: int, sim: str, sim_backend: str = "
         "task_file": str(task_file),
         "task_file_sha256": file_sha256(task_file),
     }
+
+
+class RunError(ValueError):
+    """A user-facing problem with a run (exit 2): resuming a different experiment, a missing checkpoint."""
 
 
 class FolderBusy(RuntimeError):
@@ -152,6 +167,53 @@ class RunFolder:
         import torch
 
         return torch.load(self.path / CHECKPOINT, map_location="cpu", weights_only=False)
+
+    # -- the replay buffer ------------------------------------------------------------------------
+    def _replay_files(self) -> list[tuple[int, int, Path]]:
+        """(first, stop, path) of every replay file, oldest first."""
+        files = []
+        for path in (self.path / REPLAY).glob("*-*.npz"):
+            first, stop = path.stem.split("-")
+            files.append((int(first), int(stop), path))
+        return sorted(files)
+
+    def save_replay(self, buffer: HERReplayBuffer, saved: int) -> int:
+        """Write the episodes ``buffer`` added since episode ``saved`` (those already on disk) as
+        one file; return the count to put in the checkpoint that follows."""
+        stop, first = buffer.episodes_added, max(saved, buffer.oldest_episode)
+        if stop > first:
+            with atomic_path(self.path / REPLAY / f"{first:09d}-{stop:09d}.npz") as tmp, open(tmp, "wb") as handle:
+                np.savez(handle, **buffer.episodes(first, stop))
+        return stop
+
+    def prune_replay(self, buffer: HERReplayBuffer) -> None:
+        """Delete the replay files whose episodes are all overwritten in ``buffer``'s ring."""
+        for _, stop, path in self._replay_files():
+            if stop <= buffer.oldest_episode:
+                path.unlink()
+
+    def load_replay(self, buffer: HERReplayBuffer, saved: int) -> None:
+        """Refill an empty ``buffer`` with the run's episodes up to ``saved`` (the checkpoint's count),
+        the last ``capacity`` of them; delete the files written after that checkpoint."""
+        oldest = max(0, saved - buffer.config.capacity_episodes)
+        expected = oldest
+        for first, stop, path in self._replay_files():
+            if first >= saved:  # written by a checkpoint that did not finish
+                path.unlink()
+                continue
+            if stop <= oldest:
+                continue
+            if first > expected or stop > saved:
+                raise RunError(f"{self.path / REPLAY} lacks episodes {expected}-{first} or has more than "
+                                   f"the checkpoint's {saved}: the run folder was changed by hand; start the run again")
+            with np.load(path) as episodes:
+                skip = max(0, oldest - first)  # episodes the ring has overwritten since
+                buffer.add_episodes({key: episodes[key][skip:] for key in episodes.files},
+                                    first=first + skip if expected == oldest else None)
+            expected = stop
+        if expected != saved:
+            raise RunError(f"{self.path / REPLAY} holds episodes up to {expected}, the checkpoint counts {saved}: "
+                               "the run folder was changed by hand; start the run again")
 
     def close(self) -> None:
         if self._writer is not None:

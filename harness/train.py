@@ -46,6 +46,7 @@ from harness.run_folder import (
     PROVENANCE,
     REPRESENTATION,
     FolderBusy,
+    RunError,
     RunFolder,
     provenance,
 )
@@ -63,10 +64,6 @@ from sims.tasks import resolve_task
 REPRESENTATION_CHUNK = 250
 EVAL_SEED_BASE = 1_000_000
 MOVED_M = 0.01  # an object moved in an episode when it went this far (metres, planar)
-
-
-class RunError(ValueError):
-    """A user-facing problem with a run (exit 2): resuming a different experiment, a missing checkpoint."""
 
 
 def evaluation_seeds(seed: int, n: int) -> list[int]:
@@ -251,16 +248,20 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
     if folder.has_checkpoint():
         checkpoint = folder.load_checkpoint()
         method.load_state_dict(checkpoint["method"])
-        buffer.load_state_dict(checkpoint["buffer"])
         _restore_rng(rng, checkpoint["rng"])
         state = checkpoint["state"]
+        if "buffer" in checkpoint:  # a run folder from before the replay files
+            buffer.load_state_dict(checkpoint["buffer"])
+        else:
+            folder.load_replay(buffer, state["replay_episodes"])
         folder.truncate_metrics(state["epoch"])
     started = time.monotonic() - state["wall_s"]
 
     def checkpoint_now() -> None:
         state["wall_s"] = time.monotonic() - started
-        folder.save_checkpoint({"method": method.state_dict(), "buffer": buffer.state_dict(), "rng": _rng_state(rng),
-                                "state": state})
+        state["replay_episodes"] = folder.save_replay(buffer, state.get("replay_episodes", 0))
+        folder.save_checkpoint({"method": method.state_dict(), "rng": _rng_state(rng), "state": state})
+        folder.prune_replay(buffer)
 
     envs = make_envs(config, scene)
     try:

@@ -17,7 +17,9 @@ reward measures the whole latent. Relabelling replaces the target, the first ``a
 columns, and keeps the rest: a relabelled final goal still measures what a final goal measures.
 
 Episodes are added whole, one per environment, so collection from N environments at once
-appends N episodes. Storage is a ring over episodes.
+appends N episodes. Storage is a ring over episodes. Episodes are numbered in the order they were
+added (``episodes_added`` counts them); ``episodes(start, stop)`` reads those still stored, and
+``add_episodes`` puts them back, so a checkpoint can save only what is new since the last one.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+EPISODE_FIELDS = ("obs", "achieved", "goal", "action", "bonus")  # add_episode's argument order
 
 
 @dataclass(frozen=True)
@@ -52,7 +56,7 @@ class HERReplayBuffer:
         self.goal = np.zeros((cap, horizon, goal_dim), dtype=np.float32)
         self.action = np.zeros((cap, horizon, action_dim), dtype=np.float32)
         self.bonus = np.zeros((cap, horizon), dtype=np.float32)
-        self.next_index, self.size = 0, 0
+        self.next_index, self.size, self.episodes_added = 0, 0, 0
 
     def __len__(self) -> int:
         return self.size
@@ -68,6 +72,31 @@ class HERReplayBuffer:
         self.bonus[i] = 0.0 if bonus is None else bonus
         self.next_index = (i + 1) % self.config.capacity_episodes
         self.size = min(self.size + 1, self.config.capacity_episodes)
+        self.episodes_added += 1
+
+    @property
+    def oldest_episode(self) -> int:
+        """The number of the oldest episode still stored (episodes are numbered from 0 as added)."""
+        return self.episodes_added - self.size
+
+    def episodes(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Episodes ``start`` to ``stop - 1`` (numbered as added), each field stacked in that order."""
+        if not self.oldest_episode <= start <= stop <= self.episodes_added:
+            raise ValueError(f"episodes {start}-{stop} are not all stored: the buffer holds "
+                             f"{self.oldest_episode}-{self.episodes_added}")
+        slots = np.arange(start, stop) % self.config.capacity_episodes
+        return {key: getattr(self, key)[slots] for key in EPISODE_FIELDS}
+
+    def add_episodes(self, episodes: dict[str, np.ndarray], first: int | None = None) -> None:
+        """Add episodes as ``episodes()`` returns them. ``first``: the number of the first of them, for
+        an empty buffer refilled from a later point of a run (so it keeps the run's ring positions)."""
+        if first is not None:
+            if self.episodes_added:
+                raise ValueError("add_episodes(first=...) refills an empty buffer only")
+            self.episodes_added = self.next_index = first
+            self.next_index %= self.config.capacity_episodes
+        for i in range(len(episodes["obs"])):
+            self.add_episode(*(episodes[key][i] for key in EPISODE_FIELDS))
 
     def latest_observations(self, n: int) -> np.ndarray:
         """The observation sequences (n, T+1, .) of the ``n`` most recently added episodes."""
@@ -113,13 +142,10 @@ class HERReplayBuffer:
             "next_obs": as_t(self.obs[ep, t + 1]), "goal": as_t(goal),
         }
 
-    def state_dict(self) -> dict:
-        n = self.size
-        return {"obs": self.obs[:n], "achieved": self.achieved[:n], "goal": self.goal[:n], "action": self.action[:n],
-                "bonus": self.bonus[:n], "next_index": self.next_index, "size": n}
-
     def load_state_dict(self, state: dict) -> None:
+        """Refill from a whole-buffer state (the checkpoints of runs from before the replay chunks)."""
         n = int(state["size"])
-        for key in ("obs", "achieved", "goal", "action", "bonus"):
+        for key in EPISODE_FIELDS:
             getattr(self, key)[:n] = state[key]
         self.size, self.next_index = n, int(state["next_index"])
+        self.episodes_added = n if n < self.config.capacity_episodes else n + self.next_index

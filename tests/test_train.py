@@ -19,6 +19,7 @@ from harness.machine import machine_kind
 from harness.run_folder import RunFolder
 from harness.train import RunError, evaluation_seeds, prepare_folder, train
 from rlcore.atomic import write_json
+from rlcore.her import EPISODE_FIELDS, HERConfig, HERReplayBuffer
 from sims.goal_env import start_distances
 from sims.tasks import load_task
 
@@ -219,6 +220,78 @@ def test_a_killed_run_resumes_and_loses_at_most_one_epoch(tmp_path, monkeypatch)
     assert calls == [1, 2]  # epoch 1 was not trained again
     assert result["epochs"] == 2 and result["env_steps"] == 2 * BUDGETS["smoke"].horizon
     assert [json.loads(line)["epoch"] for line in (tmp_path / "metrics.jsonl").read_text().splitlines()] == [1, 2]
+    assert "buffer" not in RunFolder(str(tmp_path)).load_checkpoint(), "the replay buffer lives in replay/"
+    assert sorted(p.name for p in (tmp_path / "replay").iterdir()) == ["000000000-000000001.npz", "000000001-000000002.npz"]
+
+
+def _buffer() -> HERReplayBuffer:
+    return HERReplayBuffer(horizon=2, obs_dim=1, goal_dim=1, action_dim=1, config=HERConfig(capacity_episodes=5))
+
+
+def _add_numbered_episodes(buffer: HERReplayBuffer, n: int) -> None:
+    """Episodes whose every field holds the episode's number, so a misplaced one shows."""
+    for _ in range(n):
+        i = float(buffer.episodes_added)
+        buffer.add_episode(np.full((3, 1), i), np.full((3, 1), -i), np.full((2, 1), i), np.full((2, 1), i), np.full(2, i))
+
+
+def _assert_same_buffer(restored: HERReplayBuffer, original: HERReplayBuffer) -> None:
+    assert (restored.size, restored.next_index, restored.episodes_added) == (original.size, original.next_index,
+                                                                             original.episodes_added)
+    for key in EPISODE_FIELDS:
+        np.testing.assert_array_equal(getattr(restored, key), getattr(original, key), err_msg=key)
+
+
+def test_the_replay_buffer_is_checkpointed_in_files_of_new_episodes_that_restore_it_exactly(tmp_path):
+    folder, buffer, saved = RunFolder(tmp_path), _buffer(), 0
+    for _ in range(6):  # 2 episodes per checkpoint into a ring of 5: it wraps twice
+        _add_numbered_episodes(buffer, 2)
+        saved = folder.save_replay(buffer, saved)
+        folder.prune_replay(buffer)
+        restored = _buffer()
+        folder.load_replay(restored, saved)
+        _assert_same_buffer(restored, buffer)
+    # each file holds one checkpoint's episodes; those the ring has overwritten are gone
+    assert sorted(p.name for p in (tmp_path / "replay").iterdir()) == [
+        "000000006-000000008.npz", "000000008-000000010.npz", "000000010-000000012.npz"]
+
+
+def test_a_replay_file_written_after_the_last_checkpoint_is_dropped_on_resume(tmp_path):
+    folder, buffer = RunFolder(tmp_path), _buffer()
+    _add_numbered_episodes(buffer, 3)
+    saved = folder.save_replay(buffer, 0)
+    at_checkpoint = _buffer()
+    folder.load_replay(at_checkpoint, saved)
+    _add_numbered_episodes(buffer, 2)
+    folder.save_replay(buffer, saved)  # killed before checkpoint.pt counted these two
+    restored = _buffer()
+    folder.load_replay(restored, saved)
+    _assert_same_buffer(restored, at_checkpoint)
+    assert [p.name for p in (tmp_path / "replay").iterdir()] == ["000000000-000000003.npz"]
+
+
+def test_a_missing_replay_file_is_one_clear_error(tmp_path):
+    folder, buffer = RunFolder(tmp_path), _buffer()
+    _add_numbered_episodes(buffer, 2)
+    saved = folder.save_replay(buffer, 0)
+    _add_numbered_episodes(buffer, 2)
+    saved = folder.save_replay(buffer, saved)
+    (tmp_path / "replay" / "000000000-000000002.npz").unlink()
+    with pytest.raises(RunError, match="lacks episodes 0-2"):
+        folder.load_replay(_buffer(), saved)
+
+
+def test_a_whole_buffer_checkpoint_from_before_the_replay_files_still_loads():
+    buffer = _buffer()
+    _add_numbered_episodes(buffer, 7)  # slots hold episodes 5, 6, 2, 3, 4
+    old_format = {key: getattr(buffer, key)[:buffer.size] for key in EPISODE_FIELDS}
+    old_format.update(size=buffer.size, next_index=buffer.next_index)
+    restored = _buffer()
+    restored.load_state_dict(old_format)
+    assert restored.oldest_episode == 2 and restored.episodes(2, 7)["obs"][:, 0, 0].tolist() == [2, 3, 4, 5, 6]
+    _add_numbered_episodes(restored, 1)
+    _add_numbered_episodes(buffer, 1)
+    _assert_same_buffer(restored, buffer)
 
 
 @pytest.mark.filterwarnings("ignore:DRM found no object")  # a smoke DRM: 10 steps find nothing
