@@ -9,6 +9,10 @@ Two numbers, same latent size and population as the defaults (PlannerConfig; REP
   nearest of 4,096 seen latents (what ``replan/agent.py`` does every t_n steps per environment);
 - ``rem_only``: REM's forward pass on the same number of (from, to) pairs as the whole search
   scores, in one batch: the search's irreducible cost. plan / rem_only is the planner's overhead.
+
+And the projection alone, one CEM iteration's candidates (population x subgoals) onto the 4,096
+latents: ``nearest`` (one matrix product of [-2a, 1] and [b, ||b||^2]) against ``two_terms``, the
+same argmin with ||b||^2 and -2 a.b computed and summed apart. two_terms / nearest is its gain.
 """
 
 from __future__ import annotations
@@ -53,3 +57,20 @@ def test_replanning_latency(benchmark, setting, what):
             return rem.reachability(z_from, z_to)
     result = benchmark(call)
     assert result is not None
+
+
+def two_terms(latents: np.ndarray, pool: np.ndarray) -> np.ndarray:
+    """``nearest`` with the score's two terms computed apart: the reference."""
+    scores = (pool**2).sum(1)[None, :] - 2.0 * (latents @ pool.T)
+    return pool[scores.argmin(axis=1)]
+
+
+@pytest.mark.parametrize("what", ["nearest", "two_terms"])
+def test_projection_latency(benchmark, setting, what):
+    planner = setting[1]
+    pool = np.random.default_rng(1).normal(size=(POOL, LATENT_DIM)).astype(np.float32)
+    candidates = np.random.default_rng(2).normal(size=(planner.config.population * SUBGOALS, LATENT_DIM))
+    candidates = candidates.astype(np.float32)
+    project = nearest if what == "nearest" else two_terms
+    result = benchmark(project, candidates, pool)
+    np.testing.assert_array_equal(result, two_terms(candidates, pool))

@@ -37,11 +37,18 @@ from rlcore.registry import config_section
 
 def nearest(latents: np.ndarray, pool: np.ndarray) -> np.ndarray:
     """Each row of ``latents`` replaced by its nearest row of ``pool`` (Euclidean): the projection
-    onto the data manifold. argmin_b ||a - b||^2 = argmin_b (||b||^2 - 2 a.b): one float32 matrix
-    product; the broadcast difference would allocate P x M x D floats (0.1 GB at 768 x 4,096 x 10)."""
+    onto the data manifold. argmin_b ||a - b||^2 = argmin_b (||b||^2 - 2 a.b), and one float32 matrix
+    product of [-2a, 1] and [b, ||b||^2] gives that score for every pair, so only the argmin passes
+    over the P x M scores (the broadcast difference would allocate P x M x D floats)."""
     pool = np.asarray(pool, dtype=np.float32)
-    scores = (pool**2).sum(1)[None, :] - 2.0 * (np.asarray(latents, dtype=np.float32) @ pool.T)
-    return pool[scores.argmin(axis=1)]
+    latents = np.asarray(latents, dtype=np.float32)
+    queries = np.empty((len(latents), pool.shape[1] + 1), np.float32)
+    np.multiply(latents, -2.0, out=queries[:, :-1])
+    queries[:, -1] = 1.0
+    keys = np.empty((len(pool), pool.shape[1] + 1), np.float32)
+    keys[:, :-1] = pool
+    keys[:, -1] = np.einsum("ij,ij->i", pool, pool)
+    return pool[(queries @ keys.T).argmin(axis=1)]
 
 
 @config_section("planner")
