@@ -1,0 +1,116 @@
+"""Where did the objects go in a run's training episodes? Read from its replay buffer.
+
+HER can only teach goals that some stored episode reached. So a run that never pushed its object
+near the goal region cannot learn to, whatever its planner or its critic. This script reads a run's
+checkpointed replay buffer (the last ``her.capacity_episodes`` training episodes) and reports, per
+block of episodes in the order they were collected:
+
+* ``moved_1cm``, ``moved_5cm``: the share of episodes in which some goal object went that far from
+  where it started (``moved_1cm`` is what ``train/moved_object_share`` logs per epoch);
+* ``near_goal_region``: the share in which some goal object came within the task's success radius
+  of its goal region (``goal.placements``: the box the evaluation goals are drawn from);
+* ``closest_to_goal_region_m``: the closest any episode of the block came to it, and the mean over
+  episodes of each one's closest, in metres;
+* ``object_y_range_m``: the lowest and highest planar y the object reached.
+
+Measured answer (PyBullet ``pusher_1``, seed 0, 2026-12-24; results/object_coverage_pusher1.csv):
+never near. In ``td3-her``'s last 2,000 episodes of its ``long`` run (600,000 to 1,000,000 env
+steps) and in REPlan-on-state's first 230 (to 46,000), no puck came within 3 cm of the goal region:
+the closest was 7.4 cm, the puck held against the inside of the U's closed wall (y at most 0.116 m;
+the region starts at 0.19). REPlan moved the puck more (29-57 % of episodes, against 4-15 %).
+
+Objects are read in metres: a ``representation: state`` run's buffer holds the state vector
+(``td3-her``) or its standardised, scaled positions (REPlan, LEAP, RIS on the state), which are
+mapped back; image runs are refused (their buffer holds DRM latents, not positions).
+
+    .venv/bin/python experiments/object_coverage.py RUN [RUN ...] --block 200 --csv OUT.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+
+import numpy as np
+
+from harness.run_folder import RunFolder
+from harness.train import load_trained
+from rlcore.her import HERReplayBuffer
+from rlcore.true_state import TrueStateLatent
+
+FIELDS = ["run", "method", "task", "sim", "seed", "episodes", "moved_1cm", "moved_5cm", "near_goal_region",
+          "closest_to_goal_region_m", "mean_closest_to_goal_region_m", "object_y_low_m", "object_y_high_m"]
+
+
+def stored_observations(run: str, method, config, scene) -> np.ndarray:
+    """The replay buffer's observation sequences (episodes, T+1, dim), oldest first."""
+    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
+                             achieved_dim=method.latent_dim)
+    folder = RunFolder(run)
+    checkpoint = folder.load_checkpoint()
+    if "buffer" in checkpoint:  # a run folder from before the replay files
+        buffer.load_state_dict(checkpoint["buffer"])
+    else:
+        folder.load_replay(buffer, checkpoint["state"]["replay_episodes"])
+    return buffer.latest_observations(len(buffer))
+
+
+def object_positions(observations: np.ndarray, method, spec_indices: list[int]) -> np.ndarray:
+    """Each goal object's planar position, (episodes, T+1, objects, 2), in metres."""
+    true_state = getattr(method, "true_state", None)
+    if isinstance(true_state, TrueStateLatent):  # standardised positions, times the method's scale
+        scale = np.asarray(getattr(method, "latent_scale", 1.0), dtype=np.float32)
+        state = observations / scale * true_state.std + true_state.mean
+        columns = {index: i for i, index in enumerate(true_state.indices)}
+    else:  # td3-her: the state vector itself
+        state, columns = observations, {index: index for index in range(observations.shape[-1])}
+    xy = [[columns[spec_indices[2 * k]], columns[spec_indices[2 * k + 1]]] for k in range(len(spec_indices) // 2)]
+    return np.stack([state[..., pair] for pair in xy], axis=-2)
+
+
+def distance_to_box(points: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Planar distance of each point to an axis-aligned box (0 inside it)."""
+    return np.linalg.norm(np.maximum(np.maximum(low - points, points - high), 0.0), axis=-1)
+
+
+def coverage(run: str, block: int) -> list[dict]:
+    config, scene, method = load_trained(run)
+    if config.representation != "state":
+        raise SystemExit(f"{run}: a {config.representation} run's buffer holds no positions; give a state run")
+    observations = stored_observations(run, method, config, scene)
+    positions = object_positions(observations, method, list(method.spec.goal_indices))
+    boxes = [(np.array(p.sample.uniform.low), np.array(p.sample.uniform.high)) for p in scene.goal.placements]
+    to_region = np.stack([distance_to_box(positions[:, :, k], *boxes[k]) for k in range(len(boxes))], axis=-1)
+    moved = np.linalg.norm(positions - positions[:, :1], axis=-1).max(axis=(1, 2))
+    closest = to_region.min(axis=(1, 2))
+    rows = []
+    for start in range(0, len(observations), block):
+        part = slice(start, min(start + block, len(observations)))
+        rows.append({
+            "run": run, "method": config.method, "task": config.task, "sim": config.sim, "seed": config.seed,
+            "episodes": f"{part.start}-{part.stop}", "moved_1cm": f"{np.mean(moved[part] > 0.01):.3f}",
+            "moved_5cm": f"{np.mean(moved[part] > 0.05):.3f}",
+            "near_goal_region": f"{np.mean(closest[part] <= scene.goal.success_radius):.3f}",
+            "closest_to_goal_region_m": f"{closest[part].min():.3f}",
+            "mean_closest_to_goal_region_m": f"{closest[part].mean():.3f}",
+            "object_y_low_m": f"{positions[part][..., 1].min():.3f}",
+            "object_y_high_m": f"{positions[part][..., 1].max():.3f}"})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run folders of representation: state runs")
+    parser.add_argument("--block", type=int, default=200, help="episodes per row, oldest first")
+    parser.add_argument("--csv", help="write the rows here (default: stdout)")
+    args = parser.parse_args()
+    rows = [row for run in args.runs for row in coverage(run, args.block)]
+    out = open(args.csv, "w", newline="") if args.csv else sys.stdout
+    writer = csv.DictWriter(out, fieldnames=FIELDS)
+    writer.writeheader()
+    writer.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
