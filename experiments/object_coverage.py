@@ -48,11 +48,7 @@ def stored_observations(run: str, method, config, scene) -> np.ndarray:
     buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
                              achieved_dim=method.latent_dim)
     folder = RunFolder(run)
-    checkpoint = folder.load_checkpoint()
-    if "buffer" in checkpoint:  # a run folder from before the replay files
-        buffer.load_state_dict(checkpoint["buffer"])
-    else:
-        folder.load_replay(buffer, checkpoint["state"]["replay_episodes"])
+    folder.restore_replay(buffer, folder.load_checkpoint())
     return buffer.latest_observations(len(buffer))
 
 

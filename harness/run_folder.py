@@ -192,6 +192,14 @@ class RunFolder:
             if stop <= buffer.oldest_episode:
                 path.unlink()
 
+    def restore_replay(self, buffer: HERReplayBuffer, checkpoint: dict) -> None:
+        """Refill an empty ``buffer`` as ``checkpoint`` (``load_checkpoint()``) left it: from the replay
+        files, or from the whole buffer a checkpoint from before them holds."""
+        if "buffer" in checkpoint:
+            buffer.load_state_dict(checkpoint["buffer"])
+        else:
+            self.load_replay(buffer, checkpoint["state"]["replay_episodes"])
+
     def load_replay(self, buffer: HERReplayBuffer, saved: int) -> None:
         """Refill an empty ``buffer`` with the run's episodes up to ``saved`` (the checkpoint's count),
         the last ``capacity`` of them; delete the files written after that checkpoint."""

@@ -250,10 +250,7 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
         method.load_state_dict(checkpoint["method"])
         _restore_rng(rng, checkpoint["rng"])
         state = checkpoint["state"]
-        if "buffer" in checkpoint:  # a run folder from before the replay files
-            buffer.load_state_dict(checkpoint["buffer"])
-        else:
-            folder.load_replay(buffer, state["replay_episodes"])
+        folder.restore_replay(buffer, checkpoint)
         folder.truncate_metrics(state["epoch"])
     started = time.monotonic() - state["wall_s"]
 

@@ -281,13 +281,13 @@ def test_a_missing_replay_file_is_one_clear_error(tmp_path):
         folder.load_replay(_buffer(), saved)
 
 
-def test_a_whole_buffer_checkpoint_from_before_the_replay_files_still_loads():
+def test_a_whole_buffer_checkpoint_from_before_the_replay_files_still_loads(tmp_path):
     buffer = _buffer()
     _add_numbered_episodes(buffer, 7)  # slots hold episodes 5, 6, 2, 3, 4
     old_format = {key: getattr(buffer, key)[:buffer.size] for key in EPISODE_FIELDS}
     old_format.update(size=buffer.size, next_index=buffer.next_index)
     restored = _buffer()
-    restored.load_state_dict(old_format)
+    RunFolder(tmp_path).restore_replay(restored, {"buffer": old_format, "state": {}})
     assert restored.oldest_episode == 2 and restored.episodes(2, 7)["obs"][:, 0, 0].tolist() == [2, 3, 4, 5, 6]
     _add_numbered_episodes(restored, 1)
     _add_numbered_episodes(buffer, 1)
