@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import subprocess
 from contextlib import contextmanager
 from importlib import metadata
@@ -44,6 +45,7 @@ from sims.vector import resolve_sim_backend
 
 CONFIG, PROVENANCE, METRICS, CHECKPOINT, EVAL = "config.yaml", "provenance.json", "metrics.jsonl", "checkpoint.pt", "eval.json"
 REPLAY = "replay"
+REPLAY_FILE = re.compile(r"(\d+)-(\d+)\.npz")  # first and stop episode numbers
 REPRESENTATION = "representation.json"
 LOCK = "train.lock"
 
@@ -170,11 +172,12 @@ class RunFolder:
 
     # -- the replay buffer ------------------------------------------------------------------------
     def _replay_files(self) -> list[tuple[int, int, Path]]:
-        """(first, stop, path) of every replay file, oldest first."""
+        """(first, stop, path) of every replay file, oldest first (not the temporary files a killed
+        writer may leave, whose names start with a dot)."""
         files = []
-        for path in (self.path / REPLAY).glob("*-*.npz"):
-            first, stop = path.stem.split("-")
-            files.append((int(first), int(stop), path))
+        for path in (self.path / REPLAY).glob("*.npz"):
+            if match := REPLAY_FILE.fullmatch(path.name):
+                files.append((int(match[1]), int(match[2]), path))
         return sorted(files)
 
     def save_replay(self, buffer: HERReplayBuffer, saved: int) -> int:

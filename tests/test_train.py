@@ -264,10 +264,12 @@ def test_a_replay_file_written_after_the_last_checkpoint_is_dropped_on_resume(tm
     folder.load_replay(at_checkpoint, saved)
     _add_numbered_episodes(buffer, 2)
     folder.save_replay(buffer, saved)  # killed before checkpoint.pt counted these two
+    (tmp_path / "replay" / ".000000005-000000007.x1y2.npz").write_bytes(b"half")  # and a writer killed mid-file
     restored = _buffer()
     folder.load_replay(restored, saved)
     _assert_same_buffer(restored, at_checkpoint)
-    assert [p.name for p in (tmp_path / "replay").iterdir()] == ["000000000-000000003.npz"]
+    assert sorted(p.name for p in (tmp_path / "replay").iterdir()) == [".000000005-000000007.x1y2.npz",
+                                                                       "000000000-000000003.npz"]
 
 
 def test_a_missing_replay_file_is_one_clear_error(tmp_path):
