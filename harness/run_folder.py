@@ -205,18 +205,16 @@ class RunFolder:
 
     def load_replay(self, buffer: HERReplayBuffer, saved: int) -> None:
         """Refill an empty ``buffer`` with the run's episodes up to ``saved`` (the checkpoint's count),
-        the last ``capacity`` of them; delete the files written after that checkpoint."""
+        the last ``capacity`` of them. Reads only: files written after that checkpoint are skipped
+        (``discard_unsaved_replay`` deletes them), so a folder being trained can be read."""
         oldest = max(0, saved - buffer.config.capacity_episodes)
         expected = oldest
         for first, stop, path in self._replay_files():
-            if first >= saved:  # written by a checkpoint that did not finish
-                path.unlink()
-                continue
-            if stop <= oldest:
+            if first >= saved or stop <= oldest:  # not counted yet, or overwritten in the ring since
                 continue
             if first > expected or stop > saved:
                 raise RunError(f"{self.path / REPLAY} lacks episodes {expected}-{first} or has more than "
-                                   f"the checkpoint's {saved}: the run folder was changed by hand; start the run again")
+                               f"the checkpoint's {saved}: the run folder was changed by hand; start the run again")
             with np.load(path) as episodes:
                 skip = max(0, oldest - first)  # episodes the ring has overwritten since
                 buffer.add_episodes({key: episodes[key][skip:] for key in episodes.files},
@@ -224,7 +222,17 @@ class RunFolder:
             expected = stop
         if expected != saved:
             raise RunError(f"{self.path / REPLAY} holds episodes up to {expected}, the checkpoint counts {saved}: "
-                               "the run folder was changed by hand; start the run again")
+                           "the run folder was changed by hand; start the run again")
+
+    def discard_unsaved_replay(self, saved: int) -> None:
+        """Delete the replay files a killed run wrote after its last checkpoint (episodes from
+        ``saved`` on) and any temporary file it left; for the process resuming the run, which holds
+        the folder's lock."""
+        for first, _, path in self._replay_files():
+            if first >= saved:
+                path.unlink()
+        for leftover in (self.path / REPLAY).glob(".*.npz"):
+            leftover.unlink()
 
     def close(self) -> None:
         if self._writer is not None:

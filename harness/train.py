@@ -251,6 +251,7 @@ def _train(folder: RunFolder, config: RunConfig, progress: bool, drm_source: DRM
         _restore_rng(rng, checkpoint["rng"])
         state = checkpoint["state"]
         folder.restore_replay(buffer, checkpoint)
+        folder.discard_unsaved_replay(state.get("replay_episodes", 0))
         folder.truncate_metrics(state["epoch"])
     started = time.monotonic() - state["wall_s"]
 

@@ -256,7 +256,7 @@ def test_the_replay_buffer_is_checkpointed_in_files_of_new_episodes_that_restore
         "000000006-000000008.npz", "000000008-000000010.npz", "000000010-000000012.npz"]
 
 
-def test_a_replay_file_written_after_the_last_checkpoint_is_dropped_on_resume(tmp_path):
+def test_replay_files_written_after_the_last_checkpoint_are_skipped_on_reading_and_dropped_on_resume(tmp_path):
     folder, buffer = RunFolder(tmp_path), _buffer()
     _add_numbered_episodes(buffer, 3)
     saved = folder.save_replay(buffer, 0)
@@ -266,10 +266,11 @@ def test_a_replay_file_written_after_the_last_checkpoint_is_dropped_on_resume(tm
     folder.save_replay(buffer, saved)  # killed before checkpoint.pt counted these two
     (tmp_path / "replay" / ".000000005-000000007.x1y2.npz").write_bytes(b"half")  # and a writer killed mid-file
     restored = _buffer()
-    folder.load_replay(restored, saved)
+    folder.load_replay(restored, saved)  # reads only: a folder being trained can be read
     _assert_same_buffer(restored, at_checkpoint)
-    assert sorted(p.name for p in (tmp_path / "replay").iterdir()) == [".000000005-000000007.x1y2.npz",
-                                                                       "000000000-000000003.npz"]
+    assert len(list((tmp_path / "replay").iterdir())) == 3
+    folder.discard_unsaved_replay(saved)  # what the resuming run does
+    assert [p.name for p in (tmp_path / "replay").iterdir()] == ["000000000-000000003.npz"]
 
 
 def test_a_missing_replay_file_is_one_clear_error(tmp_path):
