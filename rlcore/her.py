@@ -93,8 +93,7 @@ class HERReplayBuffer:
         if first is not None:
             if self.episodes_added:
                 raise ValueError("add_episodes(first=...) refills an empty buffer only")
-            self.episodes_added = self.next_index = first
-            self.next_index %= self.config.capacity_episodes
+            self.episodes_added, self.next_index = first, first % self.config.capacity_episodes
         for i in range(len(episodes["obs"])):
             self.add_episode(*(episodes[key][i] for key in EPISODE_FIELDS))
 
@@ -143,7 +142,7 @@ class HERReplayBuffer:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Refill from a whole-buffer state (the checkpoints of runs from before the replay chunks)."""
+        """Refill from a whole-buffer state (the checkpoints of runs from before the replay files)."""
         n = int(state["size"])
         for key in EPISODE_FIELDS:
             getattr(self, key)[:n] = state[key]
