@@ -13,7 +13,7 @@ block of episodes in the order they were collected:
   episodes of each one's closest, in metres;
 * ``object_y_range_m``: the lowest and highest planar y the object reached.
 
-Measured answer (PyBullet ``pusher_1``, seed 0, 2026-12-24; results/object_coverage_pusher1.csv):
+Measured answer (PyBullet ``pusher_1``, seed 0; results/object_coverage_pusher1.csv):
 never near. In ``td3-her``'s last 2,000 episodes of its ``long`` run (600,000 to 1,000,000 env
 steps) and in REPlan-on-state's first 230 (to 46,000), no puck came within 3 cm of the goal region:
 the closest was 7.4 cm, the puck held against the inside of the U's closed wall (y at most 0.116 m;

@@ -167,6 +167,7 @@ def test_planning_methods_count_trivial_plans_and_reached_subgoals_in_training_e
     assert method.plan_metrics() == {"charts/trivial_plan_share": 0.5, "charts/subgoals_reached_share": 0.5,
                                      "charts/subgoals_reached_share_x": 1.0, "charts/subgoals_reached_share_y": 0.5}
 
+
 def test_advance_on_reach_moves_a_row_to_its_next_target_once_its_subgoal_is_reached():
     goal = np.array([[1.0, 0.0], [1.0, 0.0]])
     # one subgoal, pursued for at most 3 steps, then the goal; row 0 is on its subgoal at step 1,
