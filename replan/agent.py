@@ -9,7 +9,8 @@
   projected onto the nearest latent of a state seen so far (the data manifold).
 - Curiosity (Eq. 10-11): one memory per environment, kept across episodes (``curiosity.
   reset_each_episode`` clears it at each episode's start instead); the bonus is stored with the
-  transition.
+  transition. R is the planner's REM's, or with ``curiosity.positive_steps`` a second REM's with
+  positives within that many steps (``replan/curiosity.py``).
 - Policy (Eq. 12): TD3 + HER on latents, reward -||z_{t+1} - z_g||_1 + b; HER relabels with future
   achieved latents and with generated goals drawn from the latents of seen states.
 - What the reward measures (``RunConfig.final_goal_reward``, a choice the paper does not discuss):
@@ -48,6 +49,7 @@ The ablations of Table I (``replan/ablations.py``) swap one piece each through s
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from typing import TYPE_CHECKING
 
@@ -91,6 +93,7 @@ class REPlan(PursuesSubgoals, Method):
         self._init_representation()
         self.final_goal_weights = self._final_goal_weights()
         self.rem = self._make_rem()
+        self.curiosity_rem = self._make_curiosity_rem()
         self.td3 = TD3(self.latent_dim, self.goal_dim, spec.action_dim, config.td3)
         self.pool = np.zeros((0, self.latent_dim), dtype=np.float32)
         self.rng = np.random.default_rng(seed)
@@ -122,6 +125,19 @@ class REPlan(PursuesSubgoals, Method):
     def _make_rem(self) -> REM | None:
         return REM(self.latent_dim, self.spec.horizon, self.config.rem, segment=self.segment)
 
+    def _make_curiosity_rem(self) -> REM | None:
+        """The REM of the curiosity bonus when ``curiosity.positive_steps`` gives it a k of its own
+        (``replan/curiosity.py``), else None: the planner's REM scores the bonus."""
+        k = self.config.curiosity.positive_steps
+        if k is None or not self.config.curiosity_enabled:
+            return None
+        return REM(self.latent_dim, self.spec.horizon, dataclasses.replace(self.config.rem, positive_steps=k))
+
+    @property
+    def curiosity_reachability(self):
+        """R in Eq. 10: the curiosity REM's, or the planner's REM's."""
+        return (self.curiosity_rem or self.rem).reachability
+
     def _subgoal_reachability(self, z_from: np.ndarray, z_to: np.ndarray) -> np.ndarray:
         """The planner's metric (Eq. 8's R): REM's reachability."""
         return self.rem.reachability(z_from, z_to)
@@ -139,6 +155,16 @@ class REPlan(PursuesSubgoals, Method):
             for _ in range(self.config.budget.rem_steps_per_epoch):
                 metrics.update(self.rem.train_step(recent, rng))
         return {key: float(value) for key, value in metrics.items()}  # the last step's, read once
+
+    def _train_curiosity_rem(self, buffer, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
+        """The curiosity REM's share of an epoch, as REM's: held-out accuracy, then as many steps."""
+        recent = buffer.latest_observations(REM_EPISODES)
+        with self.timer.stage("curiosity"):
+            metrics = {"charts/curiosity_rem_accuracy_heldout": self.curiosity_rem.accuracy(trajectories, rng, n=512)}
+            for _ in range(self.config.budget.rem_steps_per_epoch):
+                step = self.curiosity_rem.train_step(recent, rng)
+        metrics.update({f"{key}_curiosity": float(value) for key, value in step.items()})
+        return metrics
 
     def _representation_state(self) -> dict:
         return {"drm": self.drm.state_dict(), "drm_optimizers": [o.state_dict() for o in self.drm_optimizers]}
@@ -250,7 +276,7 @@ class REPlan(PursuesSubgoals, Method):
 
     def _memory(self, i: int) -> EpisodicCuriosity:
         while len(self._memories) <= i:
-            self._memories.append(EpisodicCuriosity(self.rem.reachability, self.latent_dim, self.config.curiosity,
+            self._memories.append(EpisodicCuriosity(self.curiosity_reachability, self.latent_dim, self.config.curiosity,
                                                     seed=int(self.rng.integers(2**31))))
         return self._memories[i]
 
@@ -267,7 +293,7 @@ class REPlan(PursuesSubgoals, Method):
     def bonus(self, z_next):
         if not self.use_curiosity:
             return np.zeros(len(z_next), dtype=np.float32)
-        return bonuses([self._memory(i) for i in range(len(z_next))], z_next, self.rem.reachability)
+        return bonuses([self._memory(i) for i in range(len(z_next))], z_next, self.curiosity_reachability)
 
     @property
     def goal_dim(self) -> int:
@@ -295,6 +321,8 @@ class REPlan(PursuesSubgoals, Method):
     def train_epoch(self, buffer, trajectories, rng):
         self.pool = np.concatenate([self.pool, trajectories.reshape(-1, self.latent_dim)])[-POOL_CAPACITY:]
         metrics = self._train_subgoal_metric(buffer, trajectories, rng)
+        if self.curiosity_rem is not None:
+            metrics.update(self._train_curiosity_rem(buffer, trajectories, rng))
         metrics.update(self.relabelled_updates(buffer, rng, self.td3.train))
         metrics.update(self.plan_metrics())  # this epoch's plans and subgoals
         return metrics
@@ -311,12 +339,15 @@ class REPlan(PursuesSubgoals, Method):
             **self._representation_state(), **self._metric_state(),
             "td3": self.td3.state_dict(), "pool": self.pool, "latent_scale": self.latent_scale,
             "rng": self.rng.bit_generator.state, "frozen": self.frozen,
+            **({"curiosity_rem": self.curiosity_rem.state_dict()} if self.curiosity_rem is not None else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
         self._load_representation_state(state)
         self._load_metric_state(state)
         self.td3.load_state_dict(state["td3"])
+        if self.curiosity_rem is not None:
+            self.curiosity_rem.load_state_dict(state["curiosity_rem"])
         self.pool = state["pool"]
         self.latent_scale = state.get("latent_scale", np.ones(self.latent_dim, dtype=np.float32))
         self.rng.bit_generator.state = state["rng"]

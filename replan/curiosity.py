@@ -16,6 +16,15 @@ on trained REPlan runs (``experiments/curiosity_signal.py``, docs/results.md "Wh
 bonus marks"), neither bonus follows how new the puck's position is (Spearman -0.12 per episode,
 +0.08 persistent), so the default follows the paper's description.
 
+Which REM scores R (``positive_steps``, a choice the paper does not discuss: it has one REM, with
+k = 80 steps of 500). The planner's REM calls a pair reachable within one planning segment (50
+steps on ``pusher_1``), and at that resolution most states with the puck pushed out of the U are
+reachable from a memory of states with the puck inside: on a trained run's episodes 18 % of them
+were new (max R < 0.25), with a mean bonus of -0.42 against -0.58 inside; a REM of their own with
+k = 10 marked 98 % of them new, +0.19 against -0.37 (docs/results.md, "Why REPlan stays in the U"). With ``positive_steps: k`` the bonus is scored by a
+second REM (``replan/rem.py``, the same network and training, positives within k steps); unset,
+the planner's REM scores it, as in the paper.
+
 The bonus is computed once, at collection time, and stored with the transition (it depends on the
 memory's contents then and cannot be recomputed at relabel time). ``bonuses`` computes it for N
 environments, each with its own memory, in one reachability call over all their pairs.
@@ -28,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rlcore.errors import ConfigError
 from rlcore.registry import config_section
 
 
@@ -40,6 +50,15 @@ class CuriosityConfig:
     novelty_threshold: float = 0.0
     replace_p: float = 1.0
     reset_each_episode: bool = False  # the memory persists across episodes (the module docstring)
+    # which REM scores R in Eq. 10: None, the planner's (the paper: one REM for both); k, a REM of
+    # its own whose positives lie within k steps, trained on the same episodes (the module docstring)
+    positive_steps: int | None = None
+
+    def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
+        k = self.positive_steps
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
+            raise ConfigError(f"curiosity.positive_steps must be a whole number of steps >= 1 (or null: the "
+                              f"planner's REM), got {self.positive_steps!r}")
 
 
 class EpisodicCuriosity:

@@ -737,3 +737,56 @@ def test_drm_anneals_within_its_budget_unless_told_to_keep_spaces_lengths():
     assert config_from_dict(saved).drm.anneal == "absolute"  # a run folder from before the option
     with pytest.raises(ConfigError, match="drm.anneal must be one of budget, absolute"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"drm": {"anneal": "linear"}})
+
+
+def test_curiosity_positive_steps_gives_the_bonus_a_rem_of_its_own_that_trains_and_checkpoints():
+    from harness.config import build_config
+    from rlcore.rollouts import run_episodes
+    from tests.method_helpers import SPEC, FakeEnvs, squares
+
+    def method(overrides=None, seed=0):
+        built = make_method(build_config("replan", "push", "pybullet", seed, "smoke", overrides=overrides), SPEC)
+        built.pool = built.encode(squares(16, seed=7))
+        return built
+
+    plain = method()
+    assert plain.curiosity_rem is None and plain.curiosity_reachability == plain.rem.reachability
+    own = method({"curiosity": {"positive_steps": 2}})
+    assert own.curiosity_rem is not None and own.curiosity_rem.k == 2 and own.rem.k == own.segment
+    assert own.curiosity_reachability == own.curiosity_rem.reachability
+    assert method({"curiosity": {"positive_steps": 2}, "curiosity_enabled": False}).curiosity_rem is None
+
+    envs = FakeEnvs(2, SPEC.horizon)
+    ep = run_episodes(envs, own, [0, 1], SPEC.horizon, explore=True, random_actions=False, random_action_p=0.0,
+                      rng=np.random.default_rng(0))
+    # the bonus is Eq. 10 with the curiosity REM's R: replay the episode's latents through fresh memories
+    memories = [EpisodicCuriosity(own.curiosity_rem.reachability, own.latent_dim, own.config.curiosity)
+                for _ in range(2)]
+    for t in range(SPEC.horizon):
+        expected = [m.bonus(z) for m, z in zip(memories, ep.latents[:, t + 1], strict=True)]
+        np.testing.assert_allclose(ep.bonus[:, t], expected, rtol=1e-5)
+
+    buffer = HERReplayBuffer(SPEC.horizon, own.latent_dim, own.goal_dim, SPEC.action_dim, HERConfig(),
+                             achieved_dim=own.latent_dim)
+    for i in range(2):
+        buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])
+    before = [p.detach().clone() for p in own.curiosity_rem.net.parameters()]
+    planner_rem = [p.detach().clone() for p in own.rem.net.parameters()]
+    metrics = own.train_epoch(buffer, ep.latents, np.random.default_rng(1))
+    assert "charts/curiosity_rem_accuracy_heldout" in metrics and "losses/rem_bce_curiosity" in metrics
+    assert any(not torch.equal(a, b) for a, b in zip(before, own.curiosity_rem.net.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(planner_rem, own.rem.net.parameters())), "REM trains as before"
+
+    restored = method({"curiosity": {"positive_steps": 2}}, seed=1)
+    restored.load_state_dict(own.state_dict())
+    z = ep.latents[0]
+    np.testing.assert_array_equal(restored.curiosity_rem.reachability(z[:-1], z[1:]),
+                                  own.curiosity_rem.reachability(z[:-1], z[1:]))
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, "ten", True])
+def test_curiosity_positive_steps_not_a_whole_number_of_steps_is_a_config_error(bad):
+    from harness.config import ConfigError, build_config
+
+    with pytest.raises(ConfigError, match="curiosity.positive_steps must be a whole number of steps >= 1"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"curiosity": {"positive_steps": bad}})
