@@ -34,22 +34,11 @@ import sys
 
 import numpy as np
 
-from harness.run_folder import RunFolder
-from harness.train import load_trained
-from rlcore.her import HERReplayBuffer
+from harness.train import load_trained, stored_latents
 from rlcore.true_state import TrueStateLatent
 
 FIELDS = ["run", "method", "task", "sim", "seed", "episodes", "moved_1cm", "moved_5cm", "near_goal_region",
           "closest_to_goal_region_m", "mean_closest_to_goal_region_m", "object_y_low_m", "object_y_high_m"]
-
-
-def stored_observations(run: str, method, config, scene) -> np.ndarray:
-    """The replay buffer's observation sequences (episodes, T+1, dim), oldest first."""
-    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
-                             achieved_dim=method.latent_dim)
-    folder = RunFolder(run)
-    folder.restore_replay(buffer, folder.load_checkpoint())
-    return buffer.latest_observations(len(buffer))
 
 
 def object_positions(observations: np.ndarray, method, spec_indices: list[int]) -> np.ndarray:
@@ -74,7 +63,7 @@ def coverage(run: str, block: int) -> list[dict]:
     config, scene, method = load_trained(run)
     if config.representation != "state":
         raise SystemExit(f"{run}: a {config.representation} run's buffer holds no positions; give a state run")
-    observations = stored_observations(run, method, config, scene)
+    observations = stored_latents(run, config, scene, method)
     positions = object_positions(observations, method, list(method.spec.goal_indices))
     boxes = [(np.array(p.sample.uniform.low), np.array(p.sample.uniform.high)) for p in scene.goal.placements]
     to_region = np.stack([distance_to_box(positions[:, :, k], *boxes[k]) for k in range(len(boxes))], axis=-1)

@@ -21,13 +21,28 @@ With ``--oracle-hop M`` the same first plans are also made by the same CEM over 
 states, with REM replaced by an oracle that knows the walls: a hop is reachable (R = 1, else 0)
 when the object moves at most M metres along a straight leg clear of every obstacle. If the oracle
 finds clear routes where REM does not, REM's estimate is what keeps the plans in the U; if neither
-does, the seen states hold no route (the exploration).
+does, the seen states hold no route (the exploration). ``--oracle-pool replay`` projects the
+oracle's plans onto every state of the replay buffer instead of the planner's pool.
 
 One CSV row per plan (``--csv``), and a summary per run on stdout: the share of first plans whose
 route is clear, REM's mean R of their last hop (the last subgoal to the goal), the share of subgoal segments the object (the arm) reached, REM's mean R of the hops
-that were reached and of those that were not, and the evaluation's success.
+that were reached and of those that were not, the evaluation's success, and how many states of
+the planner's pool and of the replay buffer have the object outside the obstacles' bounding box
+(grown by the object's radius; on ``pusher_1``: pushed out of the U).
 
-    OMP_NUM_THREADS=1 .venv/bin/python experiments/plan_routes.py RUN [RUN ...] --csv OUT.csv [--oracle-hop 0.15]
+Measured answer (PyBullet ``pusher_1``, the REPlan-on-state ``long`` run of seed 0 at 308,400 env
+steps; ``results/plan_routes_pusher1.csv`` and ``_summary.jsonl``): REM, not the planner or the
+policy. No first plan of the 30 routes the puck around the U: each ends with a hop from a puck
+inside the U (the last subgoal's puck at y 0.02 m on average) straight through the closed wall to
+the goal, and REM scores that hop R = 1.00 on average: it has never seen the puck behind the wall
+and calls it reachable from anywhere. The policy brings the puck within 3 cm of its subgoal's
+position in 48 % of the segments, mostly first subgoals that leave it where it is (1.4 cm away on
+average); of the second and third, 7 and 14 cm pushes on average, it reaches 26 % and 11 %
+(counting those more than 3 cm away). The oracle that knows the walls finds no complete route
+either, on the planner's pool or on the whole replay buffer: of 309,942 stored states 2,557 (0.8 %)
+have the puck outside the U, too few for CEM to chain; so the exploration is the other half.
+
+    OMP_NUM_THREADS=1 .venv/bin/python experiments/plan_routes.py RUN [RUN ...] --csv OUT.csv [--oracle-hop 0.3 [--oracle-pool replay]]
 
 RUN: a REPlan-on-state run folder with its checkpoint; a run being trained can be read (nothing in
 the folder is written).
@@ -44,7 +59,7 @@ import sys
 import numpy as np
 
 from harness.run_folder import RunFolder
-from harness.train import EVAL_SEED_BASE, evaluation_seeds, load_trained, make_envs
+from harness.train import EVAL_SEED_BASE, evaluation_seeds, load_trained, make_envs, stored_latents
 from replan.agent import PROJECTION_SAMPLE
 from replan.planner import CEMPlanner, nearest
 from rlcore.rollouts import run_episodes
@@ -88,6 +103,13 @@ def legs_blocked(a: np.ndarray, b: np.ndarray, obstacles, radius: float) -> np.n
     return blocked
 
 
+def obstacle_box(obstacles, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The planar bounding box of every obstacle's footprint, grown by ``radius``."""
+    low = np.min([np.asarray(o.pose.p[:2]) - o.footprint_radius for o in obstacles], axis=0) - radius
+    high = np.max([np.asarray(o.pose.p[:2]) + o.footprint_radius for o in obstacles], axis=0) + radius
+    return low, high
+
+
 def oracle_reachability(method, scene, radius: float, max_hop: float):
     """R = 1 where the object's straight leg moves at most ``max_hop`` metres and clears the
     obstacles, else 0: a metric that knows the walls, for REPlan-on-state latents."""
@@ -115,7 +137,7 @@ class PlanRecorder:
         return plan
 
 
-def routes(run: str, oracle_hop: float | None) -> tuple[list[dict], dict]:
+def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> tuple[list[dict], dict]:
     config, scene, method = load_trained(run)
     if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
             or not hasattr(method, "rem"):
@@ -131,9 +153,10 @@ def routes(run: str, oracle_hop: float | None) -> tuple[list[dict], dict]:
     rng = np.random.default_rng(EVAL_SEED_BASE + config.seed)
     oracle_clear, oracle_complete = [], []
     if oracle_hop is not None:
+        pool = method.pool if oracle_pool == "planner" else stored_latents(run, config, scene, method).reshape(-1, method.latent_dim)
         oracle = CEMPlanner(oracle_reachability(method, scene, radius, oracle_hop), method.latent_dim,
                             config.planner, seed=config.seed,
-                            project=lambda z: nearest(z, method.pool[rng.integers(0, len(method.pool), PROJECTION_SAMPLE)]))
+                            project=lambda z: nearest(z, pool[rng.integers(0, len(pool), PROJECTION_SAMPLE)]))
     try:
         with method.seeded_acting(EVAL_SEED_BASE + config.seed):
             for goal_index, seed in enumerate(evaluation_seeds(config.seed, config.budget.eval_goals)):
@@ -188,8 +211,14 @@ def routes(run: str, oracle_hop: float | None) -> tuple[list[dict], dict]:
         "R_reached": float(np.mean(reached_r)) if reached_r else None,
         "R_missed": float(np.mean(missed_r)) if missed_r else None,
     }
+    box_low, box_high = obstacle_box(scene.obstacles, radius)
+    for name, latents in (("planner_pool", method.pool), ("replay", stored_latents(run, config, scene, method).reshape(-1, method.latent_dim))):
+        xy = metres(method, latents)[:, column: column + 2]
+        summary[f"{name}_states_object_outside_obstacle_box"] = int(np.sum(((xy < box_low) | (xy > box_high)).any(1)))
+        summary[f"{name}_states"] = len(latents)
     if oracle_hop is not None:
-        summary.update({"oracle_hop_m": oracle_hop, "oracle_first_plans_route_clear": float(np.mean(oracle_clear)),
+        summary.update({"oracle_hop_m": oracle_hop, "oracle_pool": oracle_pool,
+                        "oracle_first_plans_route_clear": float(np.mean(oracle_clear)),
                         "oracle_first_plans_complete": float(np.mean(oracle_complete))})
     return rows, summary
 
@@ -200,10 +229,13 @@ def main() -> None:
     parser.add_argument("--csv", help="write one row per plan here")
     parser.add_argument("--oracle-hop", type=float, metavar="M",
                         help="also plan with a metric that knows the walls, hops of at most M metres")
+    parser.add_argument("--oracle-pool", choices=("planner", "replay"), default="planner",
+                        help="the states the oracle's plans are projected onto: the planner's pool of seen states "
+                             "(its exploration states and newest collected ones) or the whole replay buffer")
     args = parser.parse_args()
     all_rows = []
     for run in args.runs:
-        rows, summary = routes(run, args.oracle_hop)
+        rows, summary = routes(run, args.oracle_hop, args.oracle_pool)
         all_rows += rows
         print(json.dumps(summary))
     if args.csv:

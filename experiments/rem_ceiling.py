@@ -49,11 +49,9 @@ import json
 import numpy as np
 import torch
 
-from harness.run_folder import RunFolder
-from harness.train import load_trained, make_envs
+from harness.train import load_trained, make_envs, stored_latents
 from replan.agent import REM_EPISODES
 from replan.rem import REM, sample_pairs
-from rlcore.her import HERReplayBuffer
 from rlcore.probes import policy_rollouts
 
 EPISODE_SEED_BASE = 70_000  # away from training, evaluation and diagnose's seeds
@@ -98,11 +96,7 @@ def rollouts(method, envs: TrueStateRecorder, config, episodes: int, seed: int):
 
 def last_rem_episodes(run: str, method, config, scene, n: int) -> np.ndarray:
     """The newest ``n`` latent trajectories of the run's checkpointed replay buffer."""
-    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
-                             achieved_dim=method.latent_dim)
-    folder = RunFolder(run)
-    folder.restore_replay(buffer, folder.load_checkpoint())
-    return buffer.latest_observations(n)
+    return stored_latents(run, config, scene, method)[-n:]
 
 
 def fresh_rem(dim: int, horizon: int, rem_config, k: int, train: np.ndarray, steps: int, seed: int) -> REM:

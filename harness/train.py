@@ -345,6 +345,16 @@ def load_trained(folder: str) -> tuple[RunConfig, object, Method]:
     return config, scene, method
 
 
+def stored_latents(folder: str, config: RunConfig, scene, method: Method) -> np.ndarray:
+    """A run folder's checkpointed replay buffer as (episodes, T+1, latent_dim) observation
+    sequences, oldest first (read only: the folder is unchanged)."""
+    buffer = HERReplayBuffer(scene.horizon, method.latent_dim, method.goal_dim, scene.action_dim, config.her,
+                             achieved_dim=method.latent_dim)
+    run = RunFolder(folder)
+    run.restore_replay(buffer, run.load_checkpoint())
+    return buffer.latest_observations(len(buffer))
+
+
 def write_diagnostics(method: Method, config: RunConfig, scene, folder: RunFolder, images: np.ndarray) -> dict:
     """The method's own measurements and figures after training, on one fresh environment, into
     diagnose.json (``replan-bench diagnose RUN`` reruns them)."""

@@ -18,10 +18,11 @@ bonus marks"), neither bonus follows how new the puck's position is (Spearman -0
 
 Which REM scores R (``positive_steps``, a choice the paper does not discuss: it has one REM, with
 k = 80 steps of 500). The planner's REM calls a pair reachable within one planning segment (50
-steps on ``pusher_1``), and at that resolution most states with the puck pushed out of the U are
-reachable from a memory of states with the puck inside: on a trained run's episodes 18 % of them
-were new (max R < 0.25), with a mean bonus of -0.42 against -0.58 inside; a REM of their own with
-k = 10 marked 98 % of them new, +0.19 against -0.37 (docs/results.md, "Why REPlan stays in the U"). With ``positive_steps: k`` the bonus is scored by a
+steps on ``pusher_1``), and at that resolution a state with the puck pushed somewhere new is
+reachable from a memory of states with the puck where it was before: on a trained run's episodes
+7 % of such states were new (max R < 0.25), with a mean bonus of -0.54 against -0.59 for states
+seen before; a REM of their own with k = 10 marked 75 % new, +0.08 against -0.31
+(``experiments/curiosity_resolution.py``; docs/results.md, "Why REPlan stays in the U"). With ``positive_steps: k`` the bonus is scored by a
 second REM (``replan/rem.py``, the same network and training, positives within k steps); unset,
 the planner's REM scores it, as in the paper.
 

@@ -12,7 +12,8 @@ import yaml
 from cli.main import main
 from harness.config import ConfigError, build_config
 from harness.methods import METHOD_INFO
-from harness.train import env_spec, make_method, task_scene
+from harness.run_folder import RunFolder
+from harness.train import env_spec, load_trained, make_method, stored_latents, task_scene
 from rlcore import registry
 from rlcore.registry import register_method, register_variant
 from rlcore.true_state import MIN_STD, TrueStateLatent
@@ -84,6 +85,12 @@ def test_a_state_run_trains_evaluates_resumes_and_reports(method, tmp_path, caps
     assert result["method"] == method and 0.0 <= result["success_rate"] <= 1.0
     assert yaml.safe_load((out / "config.yaml").read_text())["representation"] == "state"
     assert main([*argv, "--resume"]) == 0
+    # the experiments read the run's stored episodes back: every one, as latent sequences of the horizon
+    config, scene, trained = load_trained(str(out))
+    stored = stored_latents(str(out), config, scene, trained)
+    checkpoint = RunFolder(out).load_checkpoint()
+    assert stored.shape == (min(checkpoint["state"]["replay_episodes"], config.her.capacity_episodes),
+                            scene.horizon + 1, trained.latent_dim)
     assert main(["report", str(out)]) == 0
     table = capsys.readouterr().out
     row = next(line for line in table.splitlines() if line.startswith(f"| {method} | push |"))
