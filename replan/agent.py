@@ -37,8 +37,8 @@
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen;
   its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``).
 
-Choices where the paper is silent: the seen-state pool (manifold and generated goals) keeps the
-exploration latents plus a ring of the most recent collected latents (``POOL_CAPACITY``); REM
+Choices where the paper is silent: the seen-state pool (manifold and generated goals) starts as
+the exploration latents and keeps the newest ``POOL_CAPACITY`` latents as episodes are collected; REM
 trains on the trajectories of the epoch's episodes together with earlier ones still in the
 buffer (the last ``REM_EPISODES``), so an epoch of 1-5 episodes still gives varied pairs.
 

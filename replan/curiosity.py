@@ -22,7 +22,7 @@ steps on ``pusher_1``), and at that resolution a state with the puck pushed some
 reachable from a memory of states with the puck where it was before: on a trained run's episodes
 7 % of such states were new (max R < 0.25), with a mean bonus of -0.54 against -0.59 for states
 seen before; a REM of their own with k = 10 marked 75 % new, +0.08 against -0.31
-(``experiments/curiosity_resolution.py``; docs/results.md, "Why REPlan stays in the U"). With ``positive_steps: k`` the bonus is scored by a
+(``experiments/curiosity_resolution.py``; docs/results.md, "REPlan at ``long``, and why it stays in the U"). With ``positive_steps: k`` the bonus is scored by a
 second REM (``replan/rem.py``, the same network and training, positives within k steps); unset,
 the planner's REM scores it, as in the paper.
 
