@@ -11,7 +11,10 @@ block of episodes in the order they were collected:
   of its goal region (``goal.placements``: the box the evaluation goals are drawn from);
 * ``closest_to_goal_region_m``: the closest any episode of the block came to it, and the mean over
   episodes of each one's closest, in metres;
-* ``object_y_range_m``: the lowest and highest planar y the object reached.
+* ``object_y_range_m``: the lowest and highest planar y the object reached;
+* ``left_obstacle_box``: the share in which some goal object's centre left the box holding every
+  obstacle, grown by the object's radius (``Scene.obstacle_bounds``; in ``pusher_1``: pushed out
+  of the U); empty for a task without obstacles.
 
 Measured answer (PyBullet ``pusher_1``, seed 0; results/object_coverage_pusher1.csv):
 never near. In ``td3-her``'s last 2,000 episodes of its ``long`` run (600,000 to 1,000,000 env
@@ -38,7 +41,8 @@ from harness.train import load_trained, stored_latents
 from rlcore.true_state import TrueStateLatent
 
 FIELDS = ["run", "method", "task", "sim", "seed", "episodes", "moved_1cm", "moved_5cm", "near_goal_region",
-          "closest_to_goal_region_m", "mean_closest_to_goal_region_m", "object_y_low_m", "object_y_high_m"]
+          "closest_to_goal_region_m", "mean_closest_to_goal_region_m", "object_y_low_m", "object_y_high_m",
+          "left_obstacle_box"]
 
 
 def object_positions(observations: np.ndarray, method, spec_indices: list[int]) -> np.ndarray:
@@ -69,6 +73,10 @@ def coverage(run: str, block: int) -> list[dict]:
     to_region = np.stack([distance_to_box(positions[:, :, k], *boxes[k]) for k in range(len(boxes))], axis=-1)
     moved = np.linalg.norm(positions - positions[:, :1], axis=-1).max(axis=(1, 2))
     closest = to_region.min(axis=(1, 2))
+    bounds = scene.obstacle_bounds(max(scene.object(p.object).footprint_radius for p in scene.goal.placements))
+    if bounds is not None:
+        low, high = (np.asarray(corner) for corner in bounds)
+        left = ((positions < low) | (positions > high)).any(axis=-1).any(axis=(1, 2))
     rows = []
     for start in range(0, len(observations), block):
         part = slice(start, min(start + block, len(observations)))
@@ -80,7 +88,8 @@ def coverage(run: str, block: int) -> list[dict]:
             "closest_to_goal_region_m": f"{closest[part].min():.3f}",
             "mean_closest_to_goal_region_m": f"{closest[part].mean():.3f}",
             "object_y_low_m": f"{positions[part][..., 1].min():.3f}",
-            "object_y_high_m": f"{positions[part][..., 1].max():.3f}"})
+            "object_y_high_m": f"{positions[part][..., 1].max():.3f}",
+            "left_obstacle_box": "" if bounds is None else f"{np.mean(left[part]):.3f}"})
     return rows
 
 

@@ -39,7 +39,7 @@ and calls it reachable from anywhere. The policy brings the puck within 3 cm of 
 position in 48 % of the segments, mostly first subgoals that leave it where it is (1.4 cm away on
 average); of the second and third, 7 and 14 cm pushes on average, it reaches 26 % and 11 %
 (counting those more than 3 cm away). The oracle that knows the walls finds no complete route
-either, on the planner's pool or on the whole replay buffer: of 309,942 stored states 2,557 (0.8 %)
+either, on the planner's pool or on the whole replay buffer: of 309,942 stored states 2,603 (0.8 %)
 have the puck outside the U, too few for CEM to chain; so the exploration is the other half.
 
     OMP_NUM_THREADS=1 .venv/bin/python experiments/plan_routes.py RUN [RUN ...] --csv OUT.csv [--oracle-hop 0.3 [--oracle-pool replay]]
@@ -101,13 +101,6 @@ def legs_blocked(a: np.ndarray, b: np.ndarray, obstacles, radius: float) -> np.n
         enter, leave = low.max(axis=1), high.min(axis=1)
         blocked |= (enter <= leave) & (leave >= 0) & (enter <= 1)
     return blocked
-
-
-def obstacle_box(obstacles, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """The planar bounding box of every obstacle's footprint, grown by ``radius``."""
-    low = np.min([np.asarray(o.pose.p[:2]) - o.footprint_radius for o in obstacles], axis=0) - radius
-    high = np.max([np.asarray(o.pose.p[:2]) + o.footprint_radius for o in obstacles], axis=0) + radius
-    return low, high
 
 
 def oracle_reachability(method, scene, radius: float, max_hop: float):
@@ -211,7 +204,7 @@ def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> 
         "R_reached": float(np.mean(reached_r)) if reached_r else None,
         "R_missed": float(np.mean(missed_r)) if missed_r else None,
     }
-    box_low, box_high = obstacle_box(scene.obstacles, radius)
+    box_low, box_high = (np.asarray(corner) for corner in scene.obstacle_bounds(radius))
     for name, latents in (("planner_pool", method.pool), ("replay", stored_latents(run, config, scene, method).reshape(-1, method.latent_dim))):
         xy = metres(method, latents)[:, column: column + 2]
         summary[f"{name}_states_object_outside_obstacle_box"] = int(np.sum(((xy < box_low) | (xy > box_high)).any(1)))

@@ -201,6 +201,17 @@ class Obstacle(_Shape):
     pose: Pose
     friction: Annotated[float, Field(ge=0)] = 0.5
 
+    @property
+    def planar_extent(self) -> tuple[float, float]:
+        """Half the width and depth (m) of the axis-aligned box holding the footprint, rotation included."""
+        if self.shape != "box":
+            return self.radius, self.radius
+        w, qx, qy, qz = self.pose.q
+        yaw = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+        c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+        hx, hy = self.half_size[0], self.half_size[1]
+        return c * hx + s * hy, s * hx + c * hy
+
     def contains_xy(self, x: float, y: float, margin: float = 0.0) -> bool:
         """Is the planar point inside the obstacle's footprint inflated by ``margin`` (m)?"""
         dx, dy = x - self.pose.p[0], y - self.pose.p[1]
@@ -289,6 +300,16 @@ class Scene(_Strict):
     @property
     def action_dim(self) -> int:
         return 2 if self.robot.control == "ee_delta_xy" else 4
+
+    def obstacle_bounds(self, margin: float = 0.0) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The planar (low, high) corners of the axis-aligned box holding every obstacle's footprint,
+        grown by ``margin`` (m); None without obstacles. With an object's radius as the margin, an
+        object centre outside it touches no obstacle (in ``pusher_1``: the puck is out of the U)."""
+        if not self.obstacles:
+            return None
+        low = [min(o.pose.p[i] - o.planar_extent[i] for o in self.obstacles) - margin for i in (0, 1)]
+        high = [max(o.pose.p[i] + o.planar_extent[i] for o in self.obstacles) + margin for i in (0, 1)]
+        return (low[0], low[1]), (high[0], high[1])
 
     @property
     def goal_dim_per_target(self) -> int:

@@ -195,3 +195,30 @@ def test_bare_on_key_is_a_string_not_a_yaml_1_1_boolean(tmp_path):
     text = (BUNDLED_TASKS_DIR / "pick_place.yaml").read_text().replace('"on"', "on")
     scene = load_scene(_write(tmp_path, "bare_on", text=text))
     assert all(p.on is not None for p in scene.goal.placements), scene.goal.placements
+
+
+def test_obstacle_bounds_are_the_walls_outer_faces_grown_by_the_margin():
+    assert load_task("push").obstacle_bounds() is None, "push has no obstacles"
+    scene = load_task("pusher_1")
+    (x0, y0), (x1, y1) = scene.obstacle_bounds(0.03)
+    # the U's outer faces, each grown by 3 cm: left wall x -0.175, right 0.025, open end y -0.015, closed wall 0.15
+    assert (x0, y0, x1, y1) == pytest.approx((-0.205, -0.045, 0.055, 0.18))
+    puck = scene.movable_objects[0]
+    start = puck.init.uniform.low
+    assert x0 < start[0] < x1 and y0 < start[1] < y1, "the puck starts inside the U"
+    goal = scene.goal.placements[0].sample.uniform.low
+    assert goal[1] > y1, "the goal region lies beyond the grown box: a puck there touches no wall"
+
+
+def test_a_rotated_box_obstacle_extends_by_its_rotated_footprint(tmp_path, push_data):
+    import math
+
+    data = copy.deepcopy(push_data)
+    q = [math.cos(math.pi / 8), 0.0, 0.0, math.sin(math.pi / 8)]  # 45 degrees about z
+    data["obstacles"] = [{"name": "block", "shape": "box", "half_size": [0.02, 0.01, 0.02],
+                          "pose": {"p": [0.1, -0.2, 0.02], "q": q}, "rgba": [0.3, 0.3, 0.3, 1.0]}]
+    path = tmp_path / "rotated.yaml"
+    path.write_text(yaml.safe_dump(data))
+    (x0, y0), (x1, y1) = load_scene(path).obstacle_bounds()
+    half = 0.03 / math.sqrt(2)  # (0.02 + 0.01) cos 45
+    assert (x0, y0, x1, y1) == pytest.approx((0.1 - half, -0.2 - half, 0.1 + half, -0.2 + half))
