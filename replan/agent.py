@@ -37,6 +37,11 @@
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen;
   its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``).
 
+Exploration goals (``planner.frontier_goal_p``, off by default; not in the paper): that share of
+the training episodes pursues, instead of the task's goal, the seen state whose objects lie where
+the seen states are sparsest (``frontier_goal``, MEGA's behaviour goal), so the policy practises
+pushing to the edge of what it has seen; evaluation always pursues the task's goals.
+
 Choices where the paper is silent: the seen-state pool (manifold and generated goals) starts as
 the exploration latents and keeps the newest ``POOL_CAPACITY`` latents as episodes are collected; REM
 trains on the trajectories of the epoch's episodes together with earlier ones still in the
@@ -73,6 +78,8 @@ POOL_CAPACITY = 20_000
 REM_EPISODES = 50
 PROJECTION_SAMPLE = 4_096
 ENCODE_BATCH = 64
+FRONTIER_CANDIDATES, FRONTIER_REFERENCE = 256, 2_048  # planner.frontier_goal_p: latents scored, latents scored against
+FRONTIER_BANDWIDTH = 0.1  # the kernel's width; a part's mean L1 between random seen states is 1 (latent_scaling: parts)
 APPEARANCE_SAMPLE = 800  # exploration images whose cells are clustered by appearance
 # below this fraction of the exploration images' pixels the robot branch has taken no arm: a
 # robot mask that found the arm covers several percent of them (a run logs it as
@@ -282,10 +289,25 @@ class REPlan(PursuesSubgoals, Method):
 
     def start_episodes(self, z: np.ndarray, z_goal: np.ndarray, explore: bool) -> None:
         self._goal = z_goal.astype(np.float32)
+        if explore and self.config.planner.frontier_goal_p > 0 and len(self.pool):
+            for i in np.flatnonzero(self.rng.random(len(z)) < self.config.planner.frontier_goal_p):
+                self._goal[i] = self.frontier_goal()
         self._current = self._goal.copy()
         for i in range(len(z)):
             self._planner(i).reset()
             self._reset_memory(i)
+
+    def frontier_goal(self) -> np.ndarray:
+        """Of ``FRONTIER_CANDIDATES`` seen latents, the one whose object parts lie where the seen
+        states are sparsest: the least Gaussian kernel density (bandwidth ``FRONTIER_BANDWIDTH``, in
+        the scaled latent's units) over ``FRONTIER_REFERENCE`` others (MEGA's behaviour goal,
+        Pitis et al. 2020); the whole latent without object parts."""
+        columns = self.subgoal_parts().get("objects", np.arange(self.latent_dim))
+        candidates = self.pool[self.rng.integers(0, len(self.pool), size=FRONTIER_CANDIDATES)]
+        reference = self.pool[self.rng.integers(0, len(self.pool), size=FRONTIER_REFERENCE)][:, columns]
+        squared = ((candidates[:, None, columns] - reference[None]) ** 2).sum(axis=-1)
+        density = np.exp(-squared / (2 * FRONTIER_BANDWIDTH**2)).sum(axis=1)
+        return candidates[int(np.argmin(density))]
 
     def subgoal_plan(self, i: int, z: np.ndarray, remaining: int) -> np.ndarray:
         return self._planner(i).plan(z, self._goal[i], remaining)

@@ -64,10 +64,17 @@ class PlannerConfig:
     # acting: move to the next subgoal once the current one is reached, not only after t_n steps
     # (rlcore.method.PursuesSubgoals); off: every subgoal is pursued for its whole segment
     advance_on_reach: bool = False
+    # training episodes only: the share whose goal is replaced by the seen state whose objects lie
+    # where the seen states are sparsest (``replan/agent.py``, after MEGA); 0: every episode
+    # pursues the task's goal, as in the paper
+    frontier_goal_p: float = 0.0
 
     def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
         if self.objective not in OBJECTIVES:
             raise ConfigError(f"planner.objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if isinstance(self.frontier_goal_p, bool) or not isinstance(self.frontier_goal_p, (int, float)) \
+                or not 0.0 <= self.frontier_goal_p <= 1.0:
+            raise ConfigError(f"planner.frontier_goal_p must be a probability in [0, 1], got {self.frontier_goal_p!r}")
 
 
 OBJECTIVES = ("log_product", "sum", "weakest")

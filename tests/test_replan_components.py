@@ -790,3 +790,41 @@ def test_curiosity_positive_steps_not_a_whole_number_of_steps_is_a_config_error(
 
     with pytest.raises(ConfigError, match="curiosity.positive_steps must be a whole number of steps >= 1"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"curiosity": {"positive_steps": bad}})
+
+
+def test_frontier_goals_replace_training_goals_with_the_sparsest_seen_object_position_only_when_asked():
+    from harness.config import build_config
+    from tests.method_helpers import SPEC
+
+    def method(p):
+        built = make_method(build_config("replan", "push", "pybullet", 0, "smoke",
+                                         overrides={"planner": {"frontier_goal_p": p}}), SPEC)
+        rng = np.random.default_rng(3)
+        crowd = rng.normal(0.0, 0.05, size=(2000, built.latent_dim)).astype(np.float32)
+        outliers = rng.normal(0.0, 0.05, size=(300, built.latent_dim)).astype(np.float32)
+        outliers[:, built.latent_parts()["object0"]] += 5.0  # the object somewhere few seen states have it
+        built.pool = np.concatenate([crowd, outliers])
+        return built
+
+    frontier = method(1.0)
+    z, z_goal = np.zeros((2, frontier.latent_dim), np.float32), np.ones((2, frontier.latent_dim), np.float32)
+    frontier.start_episodes(z, z_goal, explore=True)
+    objects = frontier.latent_parts()["object0"]
+    assert np.all(frontier._goal[:, objects] > 4.0), "both training goals moved to the sparse object positions"
+    assert all(any(np.array_equal(g, p) for p in frontier.pool) for g in frontier._goal), "goals are seen states"
+    frontier.start_episodes(z, z_goal, explore=False)
+    np.testing.assert_array_equal(frontier._goal, z_goal)  # evaluation pursues the task's goals
+    plain = method(0.0)
+    plain.start_episodes(z, z_goal, explore=True)  # builds each environment's planner and memory (seeded draws)
+    state = plain.rng.bit_generator.state
+    plain.start_episodes(z, z_goal, explore=True)
+    np.testing.assert_array_equal(plain._goal, z_goal)
+    assert plain.rng.bit_generator.state == state, "off by default: no draw, every run as before"
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5])
+def test_frontier_goal_p_outside_zero_one_is_a_config_error(bad):
+    from harness.config import ConfigError, build_config
+
+    with pytest.raises(ConfigError, match="planner.frontier_goal_p must be a probability in"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"planner": {"frontier_goal_p": bad}})
