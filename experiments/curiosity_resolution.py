@@ -51,9 +51,7 @@ SEEN_RADIUS = 0.01  # metres: an object position this close to a remembered one 
 
 def object_xy(method, latents: np.ndarray) -> np.ndarray:
     """The first goal object's planar position in metres, from REPlan-on-state latents."""
-    true_state: TrueStateLatent = method.true_state
-    state = latents / method.latent_scale * true_state.std + true_state.mean
-    return state[..., ROBOT_DIMS: ROBOT_DIMS + 2]
+    return method.true_state.decode(latents, method.latent_scale)[..., ROBOT_DIMS: ROBOT_DIMS + 2]
 
 
 def nearest_distance(points: np.ndarray, reference: np.ndarray, chunk: int = 256) -> np.ndarray:

@@ -73,8 +73,7 @@ SAMPLES_PER_METRE = 500  # points tested per metre of a route leg for contact wi
 
 def metres(method, latents: np.ndarray) -> np.ndarray:
     """The state coordinates (end effector xyz, finger, each object's xyz) of REPlan-on-state latents."""
-    true_state: TrueStateLatent = method.true_state
-    return np.asarray(latents)[..., : true_state.dim] / method.latent_scale * true_state.std + true_state.mean
+    return method.true_state.decode(latents, method.latent_scale)
 
 
 def leg_clear(a: np.ndarray, b: np.ndarray, obstacles, radius: float) -> bool:

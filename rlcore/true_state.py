@@ -56,6 +56,11 @@ class TrueStateLatent:
         """State vectors (..., state_dim) -> standardised latents (..., dim)."""
         return ((np.asarray(states, dtype=np.float32)[..., self.indices] - self.mean) / self.std).astype(np.float32)
 
+    def decode(self, latents: np.ndarray, scale: np.ndarray | float = 1.0) -> np.ndarray:
+        """``encode``'s latents (times a method's per-coordinate ``scale``) -> the state coordinates
+        they stand for (..., dim): end effector xyz, finger opening, each object's xyz."""
+        return np.asarray(latents)[..., : self.dim] / scale * self.std + self.mean
+
     def state_dict(self) -> dict:
         return {"mean": self.mean, "std": self.std}
 

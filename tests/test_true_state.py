@@ -95,3 +95,15 @@ def test_a_state_run_trains_evaluates_resumes_and_reports(method, tmp_path, caps
     table = capsys.readouterr().out
     row = next(line for line in table.splitlines() if line.startswith(f"| {method} | push |"))
     assert "| state |" in row and "scratch" not in row, "a state run has no DRM to start from"
+
+
+def test_decode_inverts_encode_with_a_methods_scale():
+    spec = env_spec(task_scene(build_config("replan", "push", "pybullet", 0, "smoke",
+                                            overrides={"representation": "state"})),
+                    build_config("replan", "push", "pybullet", 0, "smoke", overrides={"representation": "state"}))
+    latent = TrueStateLatent(spec)
+    states = np.random.default_rng(0).normal(size=(50, spec.state_dim)).astype(np.float32)
+    latent.fit(states)
+    scale = np.linspace(0.5, 2.0, latent.dim).astype(np.float32)
+    np.testing.assert_allclose(latent.decode(latent.encode(states) * scale, scale), states[:, latent.indices],
+                               rtol=1e-5, atol=1e-5)
