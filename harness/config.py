@@ -86,6 +86,13 @@ class RunSettings:
     # puck; a higher probability does not make DRM's discovery reliable either (that is left to
     # the draw: replan/drm.py), so the default is the even split
     exploration_goal_start_probability: float = GOAL_START_PROBABILITY
+    # where objects start in the training episodes (not the paper's published protocol, which does
+    # not say; evaluation always uses the task's starts): "task"; "start_or_goal" as above;
+    # "anywhere", a free point of the robot's workspace, so that the data hold the object on the
+    # obstacles' far side and in the corridors around them (pusher_1's puck otherwise starts inside
+    # its U); each with probability training_start_probability, else at the task's start
+    training_object_starts: str = "task"
+    training_start_probability: float = GOAL_START_PROBABILITY
     curiosity_enabled: bool = True
     # REPlan's state latent in the reward, REM and the planner (replan/agent.py): "parts" scales the
     # robot part and each object's part so each has mean L1 distance 1 between random exploration
@@ -212,12 +219,12 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
                               f"{ENV_STEP_DERIVED[derived[0]]} instead (or set budget.env_steps to null)")
     if config.budget.env_steps is not None:  # epochs, updates, evaluations for this task's episode length
         config = dataclasses.replace(config, budget=config.budget.for_horizon(load_task(task).horizon))
-    if config.exploration_object_starts not in OBJECT_STARTS:
-        raise ConfigError(f"exploration_object_starts must be one of {', '.join(OBJECT_STARTS)}, "
-                          f"got {config.exploration_object_starts!r}")
-    if not 0.0 <= config.exploration_goal_start_probability <= 1.0:
-        raise ConfigError(f"exploration_goal_start_probability must be between 0 and 1, "
-                          f"got {config.exploration_goal_start_probability!r}")
+    for starts, probability in (("exploration_object_starts", "exploration_goal_start_probability"),
+                                ("training_object_starts", "training_start_probability")):
+        if getattr(config, starts) not in OBJECT_STARTS:
+            raise ConfigError(f"{starts} must be one of {', '.join(OBJECT_STARTS)}, got {getattr(config, starts)!r}")
+        if not 0.0 <= getattr(config, probability) <= 1.0:
+            raise ConfigError(f"{probability} must be between 0 and 1, got {getattr(config, probability)!r}")
     if config.drm.restarts < 0 or config.drm.restart_check_step < 1:
         raise ConfigError(f"drm.restarts must be >= 0 and drm.restart_check_step >= 1, got "
                           f"{config.drm.restarts} and {config.drm.restart_check_step}")

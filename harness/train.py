@@ -420,7 +420,9 @@ def _train_one_epoch(envs, method, buffer, config: RunConfig, scene, epoch: int,
         ep = run_episodes(envs, method, seeds, horizon, explore=True, random_actions=random_actions,
                           random_action_p=config.random_action_p, rng=rng,
                           random_action_scheme=config.random_action_scheme,
-                          random_action_hold=config.random_action_hold)
+                          random_action_hold=config.random_action_hold,
+                          reset_options={"object_starts": config.training_object_starts,
+                                         "goal_start_probability": config.training_start_probability})
         with method.timer.stage("replay_add"):
             for i in range(n):
                 buffer.add_episode(ep.latents[i], ep.latents[i], ep.goals[i], ep.actions[i], ep.bonus[i])

@@ -5,7 +5,8 @@ batch of episodes at a time, each step encoded by the method, acted on and store
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
 intrinsic bonus; with ``explore`` the run's random actions replace a share of the policy's
 (``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
-``random_actions`` replaces all of them (the warm-up epochs). Its stages are timed on the
+``random_actions`` replaces all of them (the warm-up epochs); ``reset_options`` go to the
+GoalEnv's reset (where the objects start: ``sims/goal_env.py``). Its stages are timed on the
 method's ``timer`` (``env_reset``, ``env_step`` less the env's own ``render``, read from the
 GoalEnv's ``render_seconds`` counter once per batch of episodes, ``encode``, ``act``, ``curiosity``).
 """
@@ -36,11 +37,12 @@ class Episodes:
 
 def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explore: bool, random_actions: bool,
                  random_action_p: float, rng: np.random.Generator, record: bool = False,
-                 random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14)) -> Episodes:
+                 random_action_scheme: str = "epsilon", random_action_hold: tuple[int, int] = (5, 14),
+                 reset_options: dict | None = None) -> Episodes:
     timer = method.timer
     rendered = render_seconds(envs)
     with timer.stage("env_reset"):
-        obs, reset_info = envs.reset(seed=seeds)
+        obs, reset_info = envs.reset(seed=seeds, options=reset_options)
         goal_observations = np.stack(envs.get_attr("goal_observation"))  # the goal image, or the goal's state
     rendered, before = render_seconds(envs), rendered
     timer.move("env_reset", "render", rendered - before)

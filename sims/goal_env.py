@@ -23,8 +23,9 @@
   environment was made (0 with ``obs_mode="state"``), so a training loop can tell rendering from
   physics (it reads the counter, through ``get_attr`` in worker processes, once per batch of episodes).
 - ``reset(options=...)``: ``episode_seed`` (the episode regardless of the generator),
-  ``object_starts`` (``"task"``, or ``"start_or_goal"``: objects may also start in their goal
-  region; ``sims/sampling.py``) and ``goal_start_probability`` (how often they do; 0.5).
+  ``object_starts`` (``"task"``; ``"start_or_goal"``: objects may also start in their goal
+  region; ``"anywhere"``: anywhere free in the workspace; ``sims/sampling.py``) and
+  ``goal_start_probability`` (how often they move; 0.5).
 - ``episode_for_reset`` / ``start_distances``: the episode a reset seed plays and its start
   object-goal distance, found without a simulator (result tables compare final distances with it).
 - The goal image is rendered at reset with the goal objects at their goals and the robot at its

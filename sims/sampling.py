@@ -16,6 +16,12 @@ that has a goal region, with probability ``goal_start_probability`` (default one
 point of that region instead of its start: in ``pusher_1`` the puck otherwise starts within 1 cm
 of one spot, so images of random exploration never show it anywhere else. Episodes moved at a
 probability are moved, to the same points, at every higher one (one uniform draw decides).
+
+``object_starts="anywhere"`` (a reset option, for training episodes) moves each such object, with
+the same probability, to a free point of the robot's planar workspace instead (inset by the
+object's footprint, clear of the obstacles, the other objects and the end effector's start):
+corridors, the goal region, the obstacles' far side. Either way the goal stays the one sampled
+for the task's start, so a moved object is still asked to reach the task's goal region.
 """
 
 from __future__ import annotations
@@ -30,8 +36,8 @@ from sims.scene import Sampler, Scene
 CLEARANCE_M = 0.01
 EE_CLEARANCE_M = 0.03  # objects and goals keep this far from the end effector's start
 MAX_TRIES = 10_000
-OBJECT_STARTS = ("task", "start_or_goal")
-GOAL_START_PROBABILITY = 0.5  # how often "start_or_goal" moves an object, by default
+OBJECT_STARTS = ("task", "start_or_goal", "anywhere")
+GOAL_START_PROBABILITY = 0.5  # how often "start_or_goal" or "anywhere" moves an object, by default
 
 
 class SamplingError(RuntimeError):
@@ -145,6 +151,8 @@ def sample_episode(scene: Scene, seed: int, object_starts: str = "task",
         goal_rows.append(row[: scene.goal_dim_per_target])
     if object_starts == "start_or_goal":
         _move_starts_into_goal_regions(scene, seed, poses, placed, goal_start_probability)
+    elif object_starts == "anywhere":
+        _move_starts_into_workspace(scene, seed, poses, placed, goal_start_probability)
     return Episode(seed=seed, objects=poses, goal=np.array(goal_rows, dtype=np.float64))
 
 
@@ -165,6 +173,28 @@ def _move_starts_into_goal_regions(scene: Scene, seed: int, poses: dict, placed:
             clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + EE_CLEARANCE_M
             if clear_of_ee and _free(scene, x, y, obj.footprint_radius, others):
                 placed[obj.name] = (x, y, obj.footprint_radius)
+                poses[obj.name] = ObjectPose((x, y, obj.half_height), poses[obj.name].quaternion_wxyz)
+                break
+
+
+def _move_starts_into_workspace(scene: Scene, seed: int, poses: dict, placed: dict, probability: float) -> None:
+    """``object_starts="anywhere"``: each movable object with a goal region moves, with
+    ``probability``, to a free point of the robot's planar workspace inset by its footprint (its
+    own generator, as in ``_move_starts_into_goal_regions``)."""
+    rng = np.random.default_rng([seed, 3])
+    ee_xy = scene.robot.ee_start
+    low, high = scene.robot.workspace.low, scene.robot.workspace.high
+    for placement in scene.goal.placements:
+        obj = scene.object(placement.object)
+        if obj.fixed or placement.sample is None or rng.random() >= probability:
+            continue
+        r = obj.footprint_radius
+        others = {name: spot for name, spot in placed.items() if name != obj.name}
+        for _ in range(MAX_TRIES):
+            x = low[0] + r + (high[0] - low[0] - 2 * r) * rng.random()
+            y = low[1] + r + (high[1] - low[1] - 2 * r) * rng.random()
+            if math.hypot(x - ee_xy[0], y - ee_xy[1]) > r + EE_CLEARANCE_M and _free(scene, x, y, r, others):
+                placed[obj.name] = (x, y, r)
                 poses[obj.name] = ObjectPose((x, y, obj.half_height), poses[obj.name].quaternion_wxyz)
                 break
 
