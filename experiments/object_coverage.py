@@ -14,7 +14,11 @@ block of episodes in the order they were collected:
 * ``object_y_range_m``: the lowest and highest planar y the object reached;
 * ``left_obstacle_box``: the share in which some goal object's centre left the box holding every
   obstacle, grown by the object's radius (``Scene.obstacle_bounds``; in ``pusher_1``: pushed out
-  of the U); empty for a task without obstacles.
+  of the U); empty for a task without obstacles;
+* ``task_starts``, ``left_obstacle_box_from_task_start``: the share of episodes whose goal objects
+  all started in the task's own start regions (below 1 with ``training_object_starts``), and the
+  share of those that left the obstacle box: whether the policy gets the object out from where
+  the evaluation starts it.
 
 Measured answer (PyBullet ``pusher_1``, seed 0; results/object_coverage_pusher1.csv):
 never near. In ``td3-her``'s last 2,000 episodes of its ``long`` run (600,000 to 1,000,000 env
@@ -42,7 +46,7 @@ from rlcore.true_state import TrueStateLatent
 
 FIELDS = ["run", "method", "task", "sim", "seed", "episodes", "moved_1cm", "moved_5cm", "near_goal_region",
           "closest_to_goal_region_m", "mean_closest_to_goal_region_m", "object_y_low_m", "object_y_high_m",
-          "left_obstacle_box"]
+          "left_obstacle_box", "task_starts", "left_obstacle_box_from_task_start"]
 
 
 def object_positions(observations: np.ndarray, method, spec_indices: list[int]) -> np.ndarray:
@@ -77,6 +81,10 @@ def coverage(run: str, block: int) -> list[dict]:
     if bounds is not None:
         low, high = (np.asarray(corner) for corner in bounds)
         left = ((positions < low) | (positions > high)).any(axis=-1).any(axis=(1, 2))
+    inits = [scene.object(p.object).init.uniform for p in scene.goal.placements]
+    at_task_start = np.all([np.all((positions[:, 0, k] >= np.array(u.low) - 1e-4)
+                                   & (positions[:, 0, k] <= np.array(u.high) + 1e-4), axis=-1)
+                            for k, u in enumerate(inits)], axis=0)
     rows = []
     for start in range(0, len(observations), block):
         part = slice(start, min(start + block, len(observations)))
@@ -89,7 +97,10 @@ def coverage(run: str, block: int) -> list[dict]:
             "mean_closest_to_goal_region_m": f"{closest[part].mean():.3f}",
             "object_y_low_m": f"{positions[part][..., 1].min():.3f}",
             "object_y_high_m": f"{positions[part][..., 1].max():.3f}",
-            "left_obstacle_box": "" if bounds is None else f"{np.mean(left[part]):.3f}"})
+            "left_obstacle_box": "" if bounds is None else f"{np.mean(left[part]):.3f}",
+            "task_starts": f"{np.mean(at_task_start[part]):.3f}",
+            "left_obstacle_box_from_task_start": "" if bounds is None or not at_task_start[part].any()
+            else f"{np.mean(left[part][at_task_start[part]]):.3f}"})
     return rows
 
 

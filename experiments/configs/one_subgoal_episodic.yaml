@@ -1,0 +1,2 @@
+planner: {n_subgoals: 1}
+curiosity: {reset_each_episode: true}

@@ -1,0 +1,1 @@
+training_object_starts: anywhere
