@@ -35,7 +35,9 @@
   found no object, the object part (cells that are off) keeps multiplier 1: scaling it to unit
   distance would turn noise into half the reward.
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen;
-  its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``).
+  its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``). With
+  ``rem.attempt_share`` (off by default) part of each batch is the policy's own subgoal attempts,
+  labelled reached or not; the newest ``ATTEMPT_CAPACITY`` are kept (and checkpointed).
 
 Exploration goals (``planner.frontier_goal_p``, off by default; not in the paper): that share of
 the training episodes pursues, instead of the task's goal, the seen state whose objects lie where
@@ -75,6 +77,7 @@ if TYPE_CHECKING:  # the harness builds the config; a method only reads it
     from harness.config import RunConfig
 
 POOL_CAPACITY = 20_000
+ATTEMPT_CAPACITY = 20_000
 REM_EPISODES = 50
 PROJECTION_SAMPLE = 4_096
 ENCODE_BATCH = 64
@@ -103,6 +106,7 @@ class REPlan(PursuesSubgoals, Method):
         self.curiosity_rem = self._make_curiosity_rem()
         self.td3 = TD3(self.latent_dim, self.goal_dim, spec.action_dim, config.td3)
         self.pool = np.zeros((0, self.latent_dim), dtype=np.float32)
+        self.attempts = self._no_attempts()
         self.rng = np.random.default_rng(seed)
         self.use_curiosity = config.curiosity_enabled
         self._planners: list[CEMPlanner] = []
@@ -154,14 +158,36 @@ class REPlan(PursuesSubgoals, Method):
         self._memory(i).reset()
 
     def _train_subgoal_metric(self, buffer, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
-        """REM's share of an epoch: held-out accuracy on this epoch's trajectories, then its steps."""
+        """REM's share of an epoch: held-out accuracy on this epoch's trajectories (and, with
+        ``rem.attempt_share``, R's mean on the attempts kept, reached and missed), then its steps."""
         recent = buffer.latest_observations(REM_EPISODES)
+        attempts = self.attempts if self.config.rem.attempt_share > 0 else None
         # held out: this epoch's trajectories of the current policy, before REM trains on them
         with self.timer.stage("reachability"):
             metrics = {"charts/rem_accuracy_heldout": self.rem.accuracy(trajectories, rng, n=512)}
+            if attempts is not None and len(attempts[2]):
+                metrics.update(self._attempt_scores(attempts, rng))
             for _ in range(self.config.budget.rem_steps_per_epoch):
-                metrics.update(self.rem.train_step(recent, rng))
+                metrics.update(self.rem.train_step(recent, rng, attempts))
         return {key: float(value) for key, value in metrics.items()}  # the last step's, read once
+
+    def _attempt_scores(self, attempts, rng, n: int = 512) -> dict[str, float]:
+        pick = rng.integers(0, len(attempts[2]), size=min(n, len(attempts[2])))
+        r, reached = self.rem.reachability(attempts[0][pick], attempts[1][pick]), attempts[2][pick]
+        metrics = {"charts/rem_attempts_reached_share": float(reached.mean())}
+        for name, rows in (("reached", reached), ("missed", ~reached)):
+            if rows.any():
+                metrics[f"charts/rem_R_attempts_{name}"] = float(r[rows].mean())
+        return metrics
+
+    def _no_attempts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        empty = np.zeros((0, self.latent_dim), dtype=np.float32)
+        return empty, empty.copy(), np.zeros(0, dtype=bool)
+
+    def record_attempts(self, starts, subgoals, reached) -> None:
+        if self.config.rem.attempt_share > 0:
+            self.attempts = tuple(np.concatenate([kept, new])[-ATTEMPT_CAPACITY:] for kept, new in
+                                  zip(self.attempts, (starts, subgoals, reached), strict=True))
 
     def _train_curiosity_rem(self, buffer, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
         """The curiosity REM's share of an epoch, as REM's: held-out accuracy, then as many steps."""
@@ -360,7 +386,7 @@ class REPlan(PursuesSubgoals, Method):
         return {
             **self._representation_state(), **self._metric_state(),
             "td3": self.td3.state_dict(), "pool": self.pool, "latent_scale": self.latent_scale,
-            "rng": self.rng.bit_generator.state, "frozen": self.frozen,
+            "rng": self.rng.bit_generator.state, "frozen": self.frozen, "attempts": self.attempts,
             **({"curiosity_rem": self.curiosity_rem.state_dict()} if self.curiosity_rem is not None else {}),
         }
 
@@ -371,6 +397,7 @@ class REPlan(PursuesSubgoals, Method):
         if self.curiosity_rem is not None:
             self.curiosity_rem.load_state_dict(state["curiosity_rem"])
         self.pool = state["pool"]
+        self.attempts = tuple(state.get("attempts", self._no_attempts()))
         self.latent_scale = state.get("latent_scale", np.ones(self.latent_dim, dtype=np.float32))
         self.rng.bit_generator.state = state["rng"]
         if state["frozen"]:

@@ -21,6 +21,14 @@ Choices where the paper is silent:
 - the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
 - batches are balanced: half positives, half negatives.
 
+Attempts (``attempt_share``, off by default; not in the paper): that share of each batch is drawn
+from the policy's own subgoal attempts in training, (latent at the segment's start, the subgoal,
+reached or not), labelled by their outcome. Time-based pairs only ever contrast states of one
+trajectory, so a hop to an object position no trajectory went to from there (the far side of a
+wall) is never labelled, and REM extrapolates "reachable"; a failed attempt at it is a negative.
+Attempts are drawn as they came, not balanced: their labels are the rate at which the policy
+reaches its subgoals, the quantity R stands for.
+
 REM's accuracy is bounded by these time-based labels as well as by the latent: a pair far apart
 in time is labelled unreachable even where the policy lingered or came back, so the two states
 are alike, and so even a REM trained on the simulator's true state is far from perfect, most of
@@ -37,6 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rlcore.errors import ConfigError
 from rlcore.registry import config_section
 
 PAPER_HORIZON, PAPER_POSITIVE_STEPS = 500, 80
@@ -50,6 +59,12 @@ class REMConfig:
     batch_size: int = 256
     positive_steps: int | None = None  # None: one planning segment (positive_steps_for)
     negative_factor: float = 2.0
+    attempt_share: float = 0.0  # of each batch, from the policy's subgoal attempts (see above)
+
+    def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
+        if not 0.0 <= self.attempt_share < 1.0:
+            raise ConfigError(f"rem.attempt_share must be in [0, 1) (the rest of each batch is time-based "
+                              f"pairs), got {self.attempt_share!r}")
 
 
 def positive_steps_for(horizon: int, segment: int | None = None, config: REMConfig = REMConfig()) -> int:
@@ -115,8 +130,17 @@ class REM:
         a, b = torch.broadcast_tensors(a, b)
         return torch.sigmoid(self.net(a, b)).cpu().numpy()
 
-    def train_step(self, trajectories: np.ndarray, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        zi, zj, y = sample_pairs(trajectories, self.config.batch_size, self.k, self.config.negative_factor, rng)
+    def train_step(self, trajectories: np.ndarray, rng: np.random.Generator,
+                   attempts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> dict[str, torch.Tensor]:
+        """One step of Eq. 9 on time-based pairs of ``trajectories`` and, with ``attempt_share``,
+        on ``attempts`` (starts, subgoals, reached), when there are any."""
+        n = self.config.batch_size
+        n_attempts = round(self.config.attempt_share * n) if attempts is not None and len(attempts[2]) else 0
+        zi, zj, y = sample_pairs(trajectories, n - n_attempts, self.k, self.config.negative_factor, rng)
+        if n_attempts:
+            pick = rng.integers(0, len(attempts[2]), size=n_attempts)
+            zi, zj = np.concatenate([zi, attempts[0][pick]]), np.concatenate([zj, attempts[1][pick]])
+            y = np.concatenate([y, attempts[2][pick].astype(np.float32)])
         logits = self.net(torch.as_tensor(zi, device=self.device), torch.as_tensor(zj, device=self.device))
         target = torch.as_tensor(y, device=self.device)
         loss = F.binary_cross_entropy_with_logits(logits, target)  # Eq. 9

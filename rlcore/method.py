@@ -247,6 +247,7 @@ class PursuesSubgoals:
         self._hop = np.full(n, np.nan)  # distance to the subgoal when it was set; NaN: the goal
         self._closest = np.full(n, np.inf)
         self._closest_parts = {name: np.full(n, np.inf) for name in self.subgoal_parts()}
+        self._segment_start = np.zeros_like(self._current)  # each row's latent when its target was set
 
     def _next_target(self, i: int, z: np.ndarray, t: int, explore: bool) -> None:
         """Row ``i``'s next target: the first subgoal of a fresh plan for its remaining subgoals, or,
@@ -255,7 +256,7 @@ class PursuesSubgoals:
         if plan is None:
             self._current[i], self._hop[i], self._due[i] = self._goal[i], np.nan, np.iinfo(np.int64).max
         else:
-            self._current[i] = plan[0]
+            self._current[i], self._segment_start[i] = plan[0], z
             self._hop[i], self._due[i] = np.linalg.norm(plan[0] - z), t + self.segment
             self._left[i] -= 1
             if explore:
@@ -283,10 +284,17 @@ class PursuesSubgoals:
     def _count_segments(self, ended: np.ndarray) -> None:
         """Count the subgoal segments of the rows ``ended`` (whose subgoal is being replaced)."""
         radius = self.NEAR_SHARE * self._hop[ended]
+        reached = self._closest[ended] <= radius
         self._plan_counts["subgoals"] += int(ended.sum())
-        self._plan_counts["reached"] += int((self._closest[ended] <= radius).sum())
+        self._plan_counts["reached"] += int(reached.sum())
+        self.record_attempts(self._segment_start[ended], self._current[ended], reached)
         for name, closest in self._closest_parts.items():
             self._plan_counts[f"reached_{name}"] += int((closest[ended] <= radius).sum())
+
+    def record_attempts(self, starts: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> None:
+        """Training segments that ended: each one's latent at its start, its subgoal, and whether
+        it was reached (as ``charts/subgoals_reached_share`` counts it). Kept by a method that
+        learns from them (REPlan's ``rem.attempt_share``); ignored by default."""
 
     @functools.cached_property
     def _plan_counts(self) -> dict[str, int]:

@@ -828,3 +828,53 @@ def test_frontier_goal_p_outside_zero_one_is_a_config_error(bad):
 
     with pytest.raises(ConfigError, match="planner.frontier_goal_p must be a probability in"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"planner": {"frontier_goal_p": bad}})
+
+
+def test_rem_learns_from_failed_attempts_what_time_based_pairs_never_label():
+    # latents (arm, object): the arm walks, the object never moves within a trajectory, so no
+    # time-based pair contrasts two object positions and REM calls a hop that moves the object
+    # reachable; failed attempts at such hops label them
+    rng = np.random.default_rng(0)
+    arm = np.cumsum(rng.normal(0, 0.1, size=(20, 41)), axis=1)
+    objects = np.repeat(rng.uniform(-1, 1, size=(20, 1)), 41, axis=1)
+    trajectories = np.stack([arm, objects], axis=-1).astype(np.float32)
+    far = np.array([[0.0, 3.0]], dtype=np.float32)  # the arm where it is, the object moved far
+    starts = np.stack([rng.normal(0, 0.1, 200), np.zeros(200)], axis=-1).astype(np.float32)
+    attempts = (starts, np.repeat(far, 200, axis=0), np.zeros(200, dtype=bool))
+    scores = {}
+    for share in (0.0, 0.25):
+        torch.manual_seed(0)
+        rem = REM(2, 40, REMConfig(positive_steps=5, attempt_share=share))
+        for _ in range(300):
+            rem.train_step(trajectories, rng, attempts)
+        scores[share] = float(rem.reachability(np.zeros(2, np.float32), far)[0])
+    assert scores[0.25] < 0.01 and scores[0.0] > 0.1, scores  # unlabelled: whatever REM extrapolates
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0])
+def test_rem_attempt_share_outside_zero_one_is_a_config_error(bad):
+    from harness.config import ConfigError, build_config
+
+    with pytest.raises(ConfigError, match=r"rem.attempt_share must be in \[0, 1\)"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"rem": {"attempt_share": bad}})
+
+
+def test_replan_keeps_its_training_attempts_only_when_it_learns_from_them_and_checkpoints_them():
+    from harness.config import build_config
+    from tests.method_helpers import SPEC
+
+    def method(share):
+        return make_method(build_config("replan", "push", "pybullet", 0, "smoke",
+                                        overrides={"rem": {"attempt_share": share}}), SPEC)
+
+    own, plain = method(0.5), method(0.0)
+    d = own.latent_dim
+    starts, subgoals = np.zeros((3, d), np.float32), np.ones((3, d), np.float32)
+    for built in (own, plain):
+        built.record_attempts(starts, subgoals, np.array([True, False, False]))
+    assert len(plain.attempts[2]) == 0, "off by default: nothing kept"
+    assert own.attempts[2].tolist() == [True, False, False]
+    np.testing.assert_array_equal(own.attempts[1], subgoals)
+    restored = method(0.5)
+    restored.load_state_dict(own.state_dict())
+    assert [a.tolist() for a in restored.attempts] == [a.tolist() for a in own.attempts]

@@ -107,3 +107,15 @@ def test_decode_inverts_encode_with_a_methods_scale():
     scale = np.linspace(0.5, 2.0, latent.dim).astype(np.float32)
     np.testing.assert_allclose(latent.decode(latent.encode(states) * scale, scale), states[:, latent.indices],
                                rtol=1e-5, atol=1e-5)
+
+
+def test_a_replan_run_with_rem_attempt_share_trains_rem_on_its_subgoal_attempts(tmp_path):
+    (tmp_path / "attempts.yaml").write_text(yaml.safe_dump({"rem": {"attempt_share": 0.5}}))
+    out = tmp_path / "run"
+    assert main(["train", "--task", "push", "--method", "replan", "--representation", "state", "--budget", "smoke",
+                 "--out", str(out), "--config", str(tmp_path / "attempts.yaml"), "--no-progress"]) == 0
+    config, _, trained = load_trained(str(out))
+    segments = config.planner.n_subgoals * config.budget.epochs * config.budget.episodes_per_epoch
+    assert len(trained.attempts[2]) == segments, "every training subgoal segment is an attempt"
+    epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if "epoch" in line]
+    assert any("charts/rem_R_attempts_missed" in e or "charts/rem_R_attempts_reached" in e for e in epochs)
