@@ -52,7 +52,7 @@ class FakeEnvs:
     def _info(self):
         return {"is_success": np.zeros(self.n, bool), "object_goal_distance": np.full(self.n, 0.1)}
 
-    def reset(self, seed):
+    def reset(self, seed, options=None):
         self.t = 0
         return self._obs(), self._info()
 
