@@ -1,0 +1,6 @@
+# pusher_1 with the paper's episode length (500 steps) and N = 4 (Fig. 6's four subgoals: t_n = 100),
+# training episodes starting objects anywhere half the time, REM also trained on the policy's attempts
+budget: {horizon: 500}
+planner: {n_subgoals: 4}
+training_object_starts: anywhere
+rem: {attempt_share: 0.25}
