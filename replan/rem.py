@@ -23,7 +23,7 @@ Choices where the paper is silent:
 
 Attempts (``attempt_share``, off by default; not in the paper): that share of each batch is drawn
 from the policy's own subgoal attempts in training, (latent at the segment's start, the subgoal,
-reached or not), labelled by their outcome. Time-based pairs only ever contrast states of one
+reached or not), labelled by their outcome (the warm-up's random-action episodes included). Time-based pairs only ever contrast states of one
 trajectory, so a hop to an object position no trajectory went to from there (the far side of a
 wall) is never labelled, and REM extrapolates "reachable"; a failed attempt at it is a negative.
 Attempts are drawn as they came, not balanced: their labels are the rate at which the policy
