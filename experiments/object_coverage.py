@@ -53,8 +53,7 @@ def object_positions(observations: np.ndarray, method, spec_indices: list[int]) 
     """Each goal object's planar position, (episodes, T+1, objects, 2), in metres."""
     true_state = getattr(method, "true_state", None)
     if isinstance(true_state, TrueStateLatent):  # standardised positions, times the method's scale
-        scale = np.asarray(getattr(method, "latent_scale", 1.0), dtype=np.float32)
-        state = observations / scale * true_state.std + true_state.mean
+        state = true_state.decode(observations, np.asarray(getattr(method, "latent_scale", 1.0), dtype=np.float32))
         columns = {index: i for i, index in enumerate(true_state.indices)}
     else:  # td3-her: the state vector itself
         state, columns = observations, {index: index for index in range(observations.shape[-1])}

@@ -7,9 +7,10 @@
                  with ``drm_init_from`` DRM starts from another run's (``harness/drm_warm_start.py``);
                  a DRM restarted for having found no object (``DRMConfig.restarts``) gets the
                  full budget of steps again
-    epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env),
-                 then ``method.train_epoch``; a checkpoint after every epoch
-    evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set
+    epochs       per epoch: ``episodes_per_epoch`` episodes (in batches of ``num_envs``, one per env;
+                 objects start where ``training_object_starts`` says), then ``method.train_epoch``;
+                 a checkpoint after every epoch
+    evaluation   every ``eval_every`` epochs and at the end, on the fixed goal set (the task's starts)
 
 Every epoch's row in ``metrics.jsonl`` has its time by stage, in milliseconds per env step
 (``time/<stage>_ms``: ``rlcore/stage_timer.py``), the evaluation and the checkpoint included, so

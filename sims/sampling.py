@@ -149,50 +149,32 @@ def sample_episode(scene: Scene, seed: int, object_starts: str = "task",
                 raise SamplingError(f"task {scene.name!r}: no valid goal for {obj.name!r} after {MAX_TRIES} tries")
             row = [gx, gy, obj.half_height]
         goal_rows.append(row[: scene.goal_dim_per_target])
-    if object_starts == "start_or_goal":
-        _move_starts_into_goal_regions(scene, seed, poses, placed, goal_start_probability)
-    elif object_starts == "anywhere":
-        _move_starts_into_workspace(scene, seed, poses, placed, goal_start_probability)
+    if object_starts != "task":
+        _move_starts(scene, seed, poses, placed, goal_start_probability, object_starts)
     return Episode(seed=seed, objects=poses, goal=np.array(goal_rows, dtype=np.float64))
 
 
-def _move_starts_into_goal_regions(scene: Scene, seed: int, poses: dict, placed: dict,
-                                   probability: float) -> None:
-    """``object_starts="start_or_goal"``: each movable object with a goal region moves, with
-    ``probability``, to a free point of that region (its own generator, so the episode's other
-    draws and its goal stay those of ``"task"``; the goal was sampled for the original start)."""
-    rng = np.random.default_rng([seed, 2])
+def _move_starts(scene: Scene, seed: int, poses: dict, placed: dict, probability: float, object_starts: str) -> None:
+    """``object_starts`` other than ``"task"``: each movable object with a goal region moves, with
+    ``probability``, to a free point of its goal region (``"start_or_goal"``) or of the robot's
+    planar workspace inset by its footprint (``"anywhere"``). Each mode draws from its own
+    generator, so the episode's other draws and its goal stay those of ``"task"`` (the goal was
+    sampled for the original start)."""
+    rng = np.random.default_rng([seed, 2 if object_starts == "start_or_goal" else 3])
     ee_xy = scene.robot.ee_start
-    for placement in scene.goal.placements:
-        obj = scene.object(placement.object)
-        if obj.fixed or placement.sample is None or rng.random() >= probability:
-            continue
-        others = {name: spot for name, spot in placed.items() if name != obj.name}
-        for _ in range(MAX_TRIES):
-            x, y = _draw_xy(rng, placement.sample)
-            clear_of_ee = math.hypot(x - ee_xy[0], y - ee_xy[1]) > obj.footprint_radius + EE_CLEARANCE_M
-            if clear_of_ee and _free(scene, x, y, obj.footprint_radius, others):
-                placed[obj.name] = (x, y, obj.footprint_radius)
-                poses[obj.name] = ObjectPose((x, y, obj.half_height), poses[obj.name].quaternion_wxyz)
-                break
-
-
-def _move_starts_into_workspace(scene: Scene, seed: int, poses: dict, placed: dict, probability: float) -> None:
-    """``object_starts="anywhere"``: each movable object with a goal region moves, with
-    ``probability``, to a free point of the robot's planar workspace inset by its footprint (its
-    own generator, as in ``_move_starts_into_goal_regions``)."""
-    rng = np.random.default_rng([seed, 3])
-    ee_xy = scene.robot.ee_start
-    low, high = scene.robot.workspace.low, scene.robot.workspace.high
     for placement in scene.goal.placements:
         obj = scene.object(placement.object)
         if obj.fixed or placement.sample is None or rng.random() >= probability:
             continue
         r = obj.footprint_radius
+        if object_starts == "start_or_goal":
+            low, high = np.array(placement.sample.uniform.low), np.array(placement.sample.uniform.high)
+        else:
+            low = np.array(scene.robot.workspace.low[:2]) + r
+            high = np.array(scene.robot.workspace.high[:2]) - r
         others = {name: spot for name, spot in placed.items() if name != obj.name}
         for _ in range(MAX_TRIES):
-            x = low[0] + r + (high[0] - low[0] - 2 * r) * rng.random()
-            y = low[1] + r + (high[1] - low[1] - 2 * r) * rng.random()
+            x, y = (float(c) for c in low + (high - low) * rng.random(2))
             if math.hypot(x - ee_xy[0], y - ee_xy[1]) > r + EE_CLEARANCE_M and _free(scene, x, y, r, others):
                 placed[obj.name] = (x, y, r)
                 poses[obj.name] = ObjectPose((x, y, obj.half_height), poses[obj.name].quaternion_wxyz)
