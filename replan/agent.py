@@ -37,7 +37,8 @@
 - REM (Eq. 7): trained each epoch on the latest trajectories of the current policy, DRM frozen;
   its positives are pairs at most one planning segment (t_n) apart (``replan/rem.py``). With
   ``rem.attempt_share`` (off by default) part of each batch is the policy's own subgoal attempts,
-  labelled reached or not; the newest ``ATTEMPT_CAPACITY`` are kept (and checkpointed).
+  labelled reached or not (with ``rem.goal_attempts`` the goal's own segments too, judged on the
+  object parts as the task is); the newest ``ATTEMPT_CAPACITY`` are kept (and checkpointed).
 
 Exploration goals (``planner.frontier_goal_p``, off by default; not in the paper): that share of
 the training episodes pursues, instead of the task's goal, the seen state whose objects lie where
@@ -184,8 +185,13 @@ class REPlan(PursuesSubgoals, Method):
         empty = np.zeros((0, self.latent_dim), dtype=np.float32)
         return empty, empty.copy(), np.zeros(0, dtype=bool)
 
-    def record_attempts(self, starts, subgoals, reached) -> None:
-        if self.config.rem.attempt_share > 0:
+    def goal_columns(self) -> np.ndarray | None:
+        """The object parts when the final goal's reward measures them (``final_goal_weights``)."""
+        return None if self.final_goal_weights is None else np.flatnonzero(self.final_goal_weights)
+
+    def record_attempts(self, starts, subgoals, reached, final=False) -> None:
+        rem = self.config.rem
+        if rem.attempt_share > 0 and (rem.goal_attempts or not final):
             self.attempts = tuple(np.concatenate([kept, new])[-ATTEMPT_CAPACITY:] for kept, new in
                                   zip(self.attempts, (starts, subgoals, reached), strict=True))
 

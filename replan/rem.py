@@ -27,7 +27,11 @@ reached or not), labelled by their outcome (the warm-up's random-action episodes
 trajectory, so a hop to an object position no trajectory went to from there (the far side of a
 wall) is never labelled, and REM extrapolates "reachable"; a failed attempt at it is a negative.
 Attempts are drawn as they came, not balanced: their labels are the rate at which the policy
-reaches its subgoals, the quantity R stands for.
+reaches its subgoals, the quantity R stands for. With ``goal_attempts`` the last segment of each
+training episode is an attempt too (its latent where the policy began pursuing the goal, the goal,
+reached when the objects came within a fifth of that distance of the goal's, as
+``rlcore.method.PursuesSubgoals`` counts it): the planner's last hop, into the goal, is then
+labelled by the policy's outcomes even where no subgoal is ever planned near the goal.
 
 REM's accuracy is bounded by these time-based labels as well as by the latent: a pair far apart
 in time is labelled unreachable even where the policy lingered or came back, so the two states
@@ -60,11 +64,15 @@ class REMConfig:
     positive_steps: int | None = None  # None: one planning segment (positive_steps_for)
     negative_factor: float = 2.0
     attempt_share: float = 0.0  # of each batch, from the policy's subgoal attempts (see above)
+    goal_attempts: bool = False  # with attempt_share: the goal's own last segment is an attempt too
 
     def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
         if not 0.0 <= self.attempt_share < 1.0:
             raise ConfigError(f"rem.attempt_share must be in [0, 1) (the rest of each batch is time-based "
                               f"pairs), got {self.attempt_share!r}")
+        if self.goal_attempts and not self.attempt_share:
+            raise ConfigError("rem.goal_attempts adds the goal's segments to the attempts REM learns from; "
+                              "set rem.attempt_share above 0 as well")
 
 
 def positive_steps_for(horizon: int, segment: int | None = None, config: REMConfig = REMConfig()) -> int:

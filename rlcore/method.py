@@ -9,7 +9,7 @@ A method sees only what the GoalEnv shows: camera images, the goal image, and th
 2. Per batch of episodes (one per environment): ``encode`` the observations and goal images,
    ``start_episodes``, then each step ``act`` (the action and the goal the policy was
    conditioned on, e.g. the current subgoal) and ``bonus`` (an intrinsic reward stored with the
-   transition; zero for methods without one).
+   transition; zero for methods without one), and ``end_episodes`` with the last latents.
 3. ``train_epoch(buffer, trajectories, rng)`` after each epoch's episodes.
 4. ``diagnose`` once training is done: the method's own measurements and figures (REPlan's DRM
    against ground truth, REM, subgoals: ``replan/diagnostics.py``), saved as diagnose.json
@@ -94,6 +94,10 @@ class Method(ABC):
     @abstractmethod
     def act(self, z: np.ndarray, t: int, explore: bool, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(actions (N, A), policy goals (N, goal_dim)) for step t of the current episodes."""
+
+    def end_episodes(self, z: np.ndarray, explore: bool) -> None:
+        """The episodes ended; ``z`` (N, D): the latents after their last action. Nothing by default."""
+        return
 
     def bonus(self, z_next: np.ndarray) -> np.ndarray:
         """The intrinsic reward of each environment's new latent, stored with the transition."""
@@ -207,6 +211,12 @@ class PursuesSubgoals:
       ``subgoal_parts`` names (REPlan: ``robot`` and ``objects``): the same, over that part's
       columns alone, with the same radius, so a missed subgoal says whether the arm or the
       objects missed it.
+
+    Each training segment that ends is passed to ``record_attempts`` (its start latent, its
+    target, reached or not): a subgoal's when it is replaced, the goal's own last segment when
+    the episode ends (``end_episodes``), with ``final=True``. The goal counts as reached when the
+    latent came within ``NEAR_SHARE`` of the segment's starting distance of it over
+    ``goal_columns`` (the columns the task's goal is measured on), its last latent included.
     """
 
     NEAR_SHARE = 0.2
@@ -215,6 +225,10 @@ class PursuesSubgoals:
     def subgoal_parts(self) -> dict[str, np.ndarray]:
         """Groups of latent columns whose reaching is also counted alone (none by default)."""
         return {}
+
+    def goal_columns(self) -> np.ndarray | None:
+        """The latent columns on which the task's goal counts as reached (None: the whole latent)."""
+        return None
 
     def policy_goals(self, targets: np.ndarray, final) -> np.ndarray:
         """What the policy is conditioned on when pursuing ``targets`` (N, D): each row's subgoal, or
@@ -248,6 +262,8 @@ class PursuesSubgoals:
         self._closest = np.full(n, np.inf)
         self._closest_parts = {name: np.full(n, np.inf) for name in self.subgoal_parts()}
         self._segment_start = np.zeros_like(self._current)  # each row's latent when its target was set
+        self._goal_hop = np.full(n, np.nan)  # over goal_columns, the distance to the goal when it became the target
+        self._closest_goal = np.full(n, np.inf)
 
     def _next_target(self, i: int, z: np.ndarray, t: int, explore: bool) -> None:
         """Row ``i``'s next target: the first subgoal of a fresh plan for its remaining subgoals, or,
@@ -255,6 +271,8 @@ class PursuesSubgoals:
         plan = self.subgoal_plan(i, z, int(self._left[i])) if self._left[i] > 0 else None
         if plan is None:
             self._current[i], self._hop[i], self._due[i] = self._goal[i], np.nan, np.iinfo(np.int64).max
+            self._segment_start[i], self._goal_hop[i] = z, np.linalg.norm(self._goal_gaps(z[None], [i])[0])
+            self._closest_goal[i] = np.inf
         else:
             self._current[i], self._segment_start[i] = plan[0], z
             self._hop[i], self._due[i] = np.linalg.norm(plan[0] - z), t + self.segment
@@ -274,9 +292,18 @@ class PursuesSubgoals:
         self._plan_counts["plans"] += 1
         self._plan_counts["trivial"] += int(piled)
 
+    def _goal_gaps(self, z, rows) -> np.ndarray:
+        """``z`` minus the goal of ``rows``, over ``goal_columns``."""
+        columns = self.goal_columns()
+        gaps = self._goal[rows] - z
+        return gaps if columns is None else gaps[:, columns]
+
     def _follow_subgoals(self, z, gap) -> None:
-        """Track how near each row has come to its subgoal (``gap``: its distance now)."""
+        """Track how near each row has come to its subgoal (``gap``: its distance now), and to the
+        goal over ``goal_columns``."""
         self._closest = np.minimum(self._closest, gap)
+        goal_gap = np.linalg.norm(self._goal_gaps(z, np.arange(len(z))), axis=-1)
+        self._closest_goal = np.minimum(self._closest_goal, goal_gap)
         for name, columns in self.subgoal_parts().items():
             part_gap = np.linalg.norm(self._current[:, columns] - z[:, columns], axis=-1)
             self._closest_parts[name] = np.minimum(self._closest_parts[name], part_gap)
@@ -291,10 +318,22 @@ class PursuesSubgoals:
         for name, closest in self._closest_parts.items():
             self._plan_counts[f"reached_{name}"] += int((closest[ended] <= radius).sum())
 
-    def record_attempts(self, starts: np.ndarray, subgoals: np.ndarray, reached: np.ndarray) -> None:
-        """Training segments that ended: each one's latent at its start, its subgoal, and whether
-        it was reached (as ``charts/subgoals_reached_share`` counts it). Kept by a method that
-        learns from them (REPlan's ``rem.attempt_share``); ignored by default."""
+    def end_episodes(self, z, explore):
+        """A training episode's last segment, the goal's own, is an attempt too (``final=True``)."""
+        if not explore or getattr(self, "_hop", None) is None:  # no training episode yet
+            return
+        self._follow_subgoals(z, np.linalg.norm(self._current - z, axis=-1))
+        pursued = np.isnan(self._hop)  # the rows pursuing the goal (every row, once its subgoals are done)
+        if pursued.any():
+            reached = self._closest_goal[pursued] <= self.NEAR_SHARE * self._goal_hop[pursued]
+            self.record_attempts(self._segment_start[pursued], self._goal[pursued], reached, final=True)
+
+    def record_attempts(self, starts: np.ndarray, targets: np.ndarray, reached: np.ndarray,
+                        final: bool = False) -> None:
+        """Training segments that ended: each one's latent at its start, its target, and whether it
+        was reached (a subgoal as ``charts/subgoals_reached_share`` counts it; with ``final`` the
+        goal's own segment, over ``goal_columns``). Kept by a method that learns from them
+        (REPlan's ``rem.attempt_share``); ignored by default."""
 
     @functools.cached_property
     def _plan_counts(self) -> dict[str, int]:

@@ -3,7 +3,7 @@ batch of episodes at a time, each step encoded by the method, acted on and store
 
 ``run_episodes`` is Algorithm 1's inner loop (lines 5-14): the method encodes each image, picks
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
-intrinsic bonus; with ``explore`` the run's random actions replace a share of the policy's
+intrinsic bonus, and hears when the episodes end; with ``explore`` the run's random actions replace a share of the policy's
 (``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
 ``random_actions`` replaces all of them (the warm-up epochs); ``reset_options`` go to the
 GoalEnv's reset (where the objects start: ``sims/goal_env.py``). Its stages are timed on the
@@ -75,6 +75,8 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
         goals.append(goal)
         if record:
             frames.append(np.concatenate([obs["observation"][0], goal_observations[0]], axis=1))
+    with timer.stage("act"):
+        method.end_episodes(z, explore)
     timer.move("env_step", "render", render_seconds(envs) - rendered)
     return Episodes(
         latents=np.stack(latents, 1), actions=np.stack(actions, 1).astype(np.float32), goals=np.stack(goals, 1),

@@ -190,6 +190,30 @@ def test_advance_on_reach_moves_a_row_to_its_next_target_once_its_subgoal_is_rea
     np.testing.assert_allclose(targets[True][3], goal)
 
 
+def test_the_goals_own_segment_is_an_attempt_judged_on_the_goal_columns_when_the_episode_ends():
+    # one subgoal for 2 steps, then the goal (column 0 only: the "objects") for 2 steps. Row 0's
+    # column 0 reaches the goal's at the last latent, which only end_episodes sees, while column 1
+    # stays away; row 1's column 0 stops halfway
+    goal = np.array([[1.0, 5.0], [1.0, 5.0]])
+    method = _one_subgoal_planner(2, np.array([[0.5, 0.0], [0.5, 0.0]]))
+    method.goal_columns = lambda: np.array([0])
+    attempts = []
+    method.record_attempts = lambda starts, targets, reached, final=False: attempts.append(
+        (starts.copy(), targets.copy(), reached.tolist(), final))
+    path = [[[0.0, 0.0], [0.0, 0.0]], [[0.3, 0.0], [0.3, 0.0]], [[0.5, 0.0], [0.5, 0.0]],
+            [[0.7, 0.0], [0.6, 0.0]], [[0.99, 0.0], [0.75, 0.0]]]
+    for explore in (False, True):  # an evaluation episode is no attempt
+        method.start_episodes(np.array(path[0]), goal)
+        for t in range(4):
+            method.act(np.array(path[t]), t, explore, np.random.default_rng(0))
+        method.end_episodes(np.array(path[4]), explore)
+    (subgoal_starts, _, subgoals_reached, subgoal_final), (goal_starts, targets, goal_reached, goal_final) = attempts
+    assert not subgoal_final and subgoals_reached == [True, True]
+    assert goal_final and goal_reached == [True, False], "within a fifth of 0.5 over column 0, at the last latent"
+    np.testing.assert_allclose(goal_starts, path[2])  # where the goal became the target
+    np.testing.assert_allclose(targets, goal)
+
+
 # --- curiosity ---------------------------------------------------------------------------------
 def test_curiosity_bonus_follows_eq10_and_fills_memory_only_with_novel_states():
     def reach(z, memory):
@@ -857,6 +881,13 @@ def test_rem_attempt_share_outside_zero_one_is_a_config_error(bad):
 
     with pytest.raises(ConfigError, match=r"rem.attempt_share must be in \[0, 1\)"):
         build_config("replan", "push", "pybullet", 0, "smoke", overrides={"rem": {"attempt_share": bad}})
+
+
+def test_rem_goal_attempts_without_an_attempt_share_is_a_config_error():
+    from harness.config import ConfigError, build_config
+
+    with pytest.raises(ConfigError, match=r"rem.goal_attempts .* set rem.attempt_share above 0"):
+        build_config("replan", "push", "pybullet", 0, "smoke", overrides={"rem": {"goal_attempts": True}})
 
 
 def test_replan_keeps_its_training_attempts_only_when_it_learns_from_them_and_checkpoints_them():

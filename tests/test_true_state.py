@@ -119,3 +119,13 @@ def test_a_replan_run_with_rem_attempt_share_trains_rem_on_its_subgoal_attempts(
     assert len(trained.attempts[2]) == segments, "every training subgoal segment is an attempt"
     epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if "epoch" in line]
     assert any("charts/rem_R_attempts_missed" in e or "charts/rem_R_attempts_reached" in e for e in epochs)
+
+
+def test_with_goal_attempts_the_goals_segment_of_every_training_episode_is_an_attempt_too(tmp_path):
+    (tmp_path / "attempts.yaml").write_text(yaml.safe_dump({"rem": {"attempt_share": 0.5, "goal_attempts": True}}))
+    out = tmp_path / "run"
+    assert main(["train", "--task", "push", "--method", "replan", "--representation", "state", "--budget", "smoke",
+                 "--out", str(out), "--config", str(tmp_path / "attempts.yaml"), "--no-progress"]) == 0
+    config, _, trained = load_trained(str(out))
+    episodes = config.budget.epochs * config.budget.episodes_per_epoch
+    assert len(trained.attempts[2]) == (config.planner.n_subgoals + 1) * episodes, "N subgoals and the goal each"

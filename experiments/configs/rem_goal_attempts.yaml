@@ -1,0 +1,1 @@
+rem: {attempt_share: 0.25, goal_attempts: true}
