@@ -70,8 +70,8 @@ Choices where the paper is silent (each a field of DRMConfig):
 
 Which cells are the objects (``fit_object_appearance``, after training): cells also turn on over
 robot parts the robot mask misses (the dark links), so the most present cell is not always the
-object; the cells' z^what are clustered and clusters of present cells away from the robot mask
-are the objects. ``state_latent`` takes the object-like cells first.
+object; the present cells' z^what are clustered and the clusters away from the robot mask are
+the objects. ``state_latent`` takes the present object-like cells first.
 
 Why discovery depends on the draw: in the warm-ups the 4 x 4 grid's boxes cover only a small
 part of a small object such as the puck, so whether a glimpse learns the object before the cells
@@ -454,10 +454,14 @@ class DRM(nn.Module):
         """Which cells are objects, learned from the trained model's own decompositions (no labels).
 
         A cell can turn on over a part of the robot that the robot mask misses (its dark links), and
-        then z^pres alone does not say which cell is the object. Here the cells' z^what over
-        ``images`` (B,3,H,W) are clustered (k-means, ``what_clusters``); a cluster is an object
-        prototype when most of its cells are present and their masks lie mostly away from the robot
-        mask (within ``near_px`` pixels of it, less than ``object_max_near_robot`` of their mass).
+        then z^pres alone does not say which cell is the object. Here the present cells' (z^pres >
+        0.5) z^what over ``images`` (B,3,H,W) are clustered (k-means, ``what_clusters``); a cluster
+        is an object prototype when its cells' masks lie mostly away from the robot mask (within
+        ``near_px`` pixels of it, less than ``object_max_near_robot`` of their mass). z^pres says
+        which cells are foreground; the clusters only tell the objects from the robot's links. The
+        absent cells are left out: their z^what is whatever the encoder makes of empty table, and
+        when k-means puts many of them with the object's cells, a test on the cluster's present
+        share would reject the object. With fewer present cells than clusters no object is found.
         ``replan-bench diagnose`` reports how often the chosen cell is on the object next to how
         often the most present cell would have been (``object_cell_hit_rate[_top_pres]``).
         """
@@ -474,16 +478,18 @@ class DRM(nn.Module):
                 near.append((alpha * robot_zone).flatten(2).sum(-1) / (alpha.flatten(2).sum(-1) + 1e-6))
             present.append(out.z_pres > 0.5)
             what.append(out.z_what)
-        what = torch.cat(what).reshape(-1, self.config.z_what).numpy()
-        present, near = torch.cat(present).flatten().numpy(), torch.cat(near).flatten().numpy()
+        present = torch.cat(present).flatten().numpy()
+        what = torch.cat(what).reshape(-1, self.config.z_what).numpy()[present]
+        near = torch.cat(near).flatten().numpy()[present]
         k = self.config.what_clusters
-        labels = KMeans(k, n_init=10, random_state=0).fit(what)
         is_object = torch.zeros(k, dtype=torch.bool)
+        if len(what) < k:  # (almost) no cell on: nothing to tell apart
+            self.what_prototypes.zero_()
+            self.prototype_is_object.copy_(is_object)
+            return {"object_prototypes": 0.0}
+        labels = KMeans(k, n_init=10, random_state=0).fit(what)
         for j in range(k):
-            members = labels.labels_ == j
-            on = members & present
-            is_object[j] = bool(present[members].mean() > 0.5 and on.any()
-                                and near[on].mean() < self.config.object_max_near_robot)
+            is_object[j] = bool(near[labels.labels_ == j].mean() < self.config.object_max_near_robot)
         self.what_prototypes.copy_(torch.as_tensor(labels.cluster_centers_, dtype=torch.float32))
         self.prototype_is_object.copy_(is_object)
         return {"object_prototypes": float(is_object.sum())}
@@ -493,9 +499,10 @@ class DRM(nn.Module):
         """REPlan's state latent (Sec. III-B: REM's input), from the encoders alone: the robot mask
         latent z^{ro,m} (mean) followed by z^{obj,where} (x, y centre, mean) of ``n_objects`` cells.
 
-        The cells are those whose appearance is nearest an object prototype
-        (:meth:`fit_object_appearance`), the most present first; before the prototypes are fitted,
-        or when a frame has too few object-like cells, the most present of the others fill in.
+        The cells are the present ones (z^pres > 0.5) whose appearance is nearest an object
+        prototype (:meth:`fit_object_appearance`), the most present first; before the prototypes
+        are fitted, or when a frame has too few present object-like cells, the most present of the
+        others fill in.
 
         Choice (docs/references.md hazard 1, object-cell identity): the chosen cells are ordered by
         their place in the grid's raster order, not tracked, so with several objects two can swap
@@ -532,7 +539,9 @@ class DRM(nn.Module):
     def _object_cells(self, images: torch.Tensor, n_objects: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The indices (B, n_objects, raster order) of the cells taken as the objects, and every cell's z^where."""
         pres_logit, where, what = self.cell_latents(images)
-        score = pres_logit + 20.0 * self._object_like(what)  # |logit| <= 8.8: object-like cells first
+        # |logit| <= 8.8: present object-like cells first, then the other present ones, then the
+        # absent (an absent cell draws nothing, so its z^where says nothing, whatever its look)
+        score = pres_logit + 20.0 * self._object_like(what) * (pres_logit > 0)
         return torch.topk(score, n_objects, dim=1).indices.sort(dim=1).values, where
 
     @torch.no_grad()

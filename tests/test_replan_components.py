@@ -554,7 +554,10 @@ def test_state_latent_takes_the_object_like_cell_over_a_more_present_one():
     torch.manual_seed(0)
     drm = DRM(DRMConfig(image_size=32, cell_px=16, glimpse_px=8, what_clusters=2)).eval()
     images = torch.rand(1, 3, 32, 32)
+    with torch.no_grad():
+        drm.head_pres.bias += 1.0  # every cell present (z^pres > 0.5), each to its own degree
     pres, where, what = drm.cell_latents(images)
+    assert (pres > 0).all()
     most_present = int(pres[0].argmax())
     other = (most_present + 1) % drm.n_cells
     assert drm.object_cells(images, 1)[0, 0] == most_present  # before fitting: z^pres alone
@@ -565,6 +568,43 @@ def test_state_latent_takes_the_object_like_cell_over_a_more_present_one():
     torch.testing.assert_close(latent[-2:], where[0, other, 2:])
     mask, centres = drm.decode_state_latent(latent.numpy(), 1)
     assert mask.shape == (32, 32) and np.allclose(centres[0], (where[0, other, 2:].numpy() + 1) / 2 * 32 - 0.5)
+    with torch.no_grad():
+        drm.head_pres.bias -= 2.0  # every cell absent: object-likeness no longer counts
+    pres = drm.cell_latents(images)[0]
+    assert (pres < 0).all() and drm.object_cells(images, 1)[0, 0] == int(pres[0].argmax())
+
+
+def test_object_appearance_is_clustered_over_present_cells_so_absent_look_alikes_do_not_hide_the_object(monkeypatch):
+    """Cell 0 is the object (present, away from the robot), cell 1 a robot link the robot mask
+    missed (present, on the robot), cells 2-3 absent with the object's look: clustered with the
+    absent cells, the object's cluster would be two-thirds absent."""
+    from types import SimpleNamespace
+
+    from replan.drm import DRM, DRMConfig
+
+    drm = DRM(DRMConfig(image_size=32, cell_px=16, glimpse_px=8, what_clusters=2)).eval()
+    z, rng = drm.config.z_what, np.random.default_rng(0)
+
+    def encode(images):
+        B = len(images)
+        what = torch.as_tensor(rng.normal(0, 0.1, (B, 4, z)), dtype=torch.float32)
+        what[:, [0, 2, 3]] += 3.0
+        what[:, 1] -= 3.0
+        cells = torch.zeros(B, 4, 1, 32, 32)
+        cells[:, 0, :, :8, :8] = 1.0  # top left
+        cells[:, 1, :, 24:, 24:] = 1.0  # on the robot
+        robot = torch.zeros(B, 1, 32, 32)
+        robot[:, :, 20:, 20:] = 1.0
+        pres = torch.tensor([1.0, 1.0, 0.0, 0.0]).expand(B, 4)
+        return SimpleNamespace(z_what=what, z_pres=pres, mask_cells=cells, mask_robot=robot)
+
+    monkeypatch.setattr(drm, "encode", encode)
+    assert drm.fit_object_appearance(torch.zeros(40, 3, 32, 32)) == {"object_prototypes": 1.0}
+    object_prototype = int(drm.prototype_is_object.nonzero()[0, 0])
+    assert drm.what_prototypes[object_prototype].mean() > 2.5, "the object's look, not the link's"
+    monkeypatch.setattr(drm, "encode", lambda images: SimpleNamespace(**{**vars(encode(images)),
+                                                                          "z_pres": torch.zeros(len(images), 4)}))
+    assert drm.fit_object_appearance(torch.zeros(40, 3, 32, 32)) == {"object_prototypes": 0.0}  # no cell on
 
 
 def test_position_probe_ignores_a_few_wrong_frames_but_counts_them():
