@@ -17,8 +17,8 @@ each meets the discovery criterion (robot IoU >= 0.7, object IoU >= 0.6, positio
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,7 @@ def refit(run: str) -> dict:
     images = np.load(Path(run) / "exploration.npz")["images"]
     pick = np.random.default_rng(0).choice(len(images), size=min(len(images), APPEARANCE_SAMPLE), replace=False)
     found = method.drm.fit_object_appearance(images_to_tensor(images[pick]))
-    envs = make_envs(config, scene)
+    envs = make_envs(dataclasses.replace(config, num_envs=1), scene)  # as write_diagnostics
     try:
         data = collect_labelled(envs.envs[0], config.budget.diagnose_episodes, seed=DIAGNOSE_SEED)
     finally:
@@ -65,7 +65,6 @@ def main() -> None:
     torch.set_num_threads(1)
     for run in args.runs:
         print(json.dumps(refit(run)), flush=True)
-    sys.stdout.flush()
 
 
 if __name__ == "__main__":

@@ -103,6 +103,7 @@ class REPlan(PursuesSubgoals, Method):
         self.advance_on_reach = config.planner.advance_on_reach
         self._init_representation()
         self.final_goal_weights = self._final_goal_weights()
+        self._goal_columns = None if self.final_goal_weights is None else np.flatnonzero(self.final_goal_weights)
         self.rem = self._make_rem()
         self.curiosity_rem = self._make_curiosity_rem()
         self.td3 = TD3(self.latent_dim, self.goal_dim, spec.action_dim, config.td3)
@@ -187,7 +188,7 @@ class REPlan(PursuesSubgoals, Method):
 
     def goal_columns(self) -> np.ndarray | None:
         """The object parts when the final goal's reward measures them (``final_goal_weights``)."""
-        return None if self.final_goal_weights is None else np.flatnonzero(self.final_goal_weights)
+        return self._goal_columns
 
     def record_attempts(self, starts, subgoals, reached, final=False) -> None:
         rem = self.config.rem

@@ -23,9 +23,10 @@ Choices where the paper is silent:
 
 Attempts (``attempt_share``, off by default; not in the paper): that share of each batch is drawn
 from the policy's own subgoal attempts in training, (latent at the segment's start, the subgoal,
-reached or not), labelled by their outcome (the warm-up's random-action episodes included). Time-based pairs only ever contrast states of one
-trajectory, so a hop to an object position no trajectory went to from there (the far side of a
-wall) is never labelled, and REM extrapolates "reachable"; a failed attempt at it is a negative.
+reached or not), labelled by their outcome (the warm-up's random-action episodes included).
+Time-based pairs only ever contrast states of one trajectory, so a hop to an object position no
+trajectory went to from there (the far side of a wall) is never labelled, and REM extrapolates
+"reachable"; a failed attempt at it is a negative.
 Attempts are drawn as they came, not balanced: their labels are the rate at which the policy
 reaches its subgoals, the quantity R stands for. With ``goal_attempts`` the last segment of each
 training episode is an attempt too (its latent where the policy began pursuing the goal, the goal,

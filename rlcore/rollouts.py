@@ -3,8 +3,9 @@ batch of episodes at a time, each step encoded by the method, acted on and store
 
 ``run_episodes`` is Algorithm 1's inner loop (lines 5-14): the method encodes each image, picks
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
-intrinsic bonus, and hears when the episodes end; with ``explore`` the run's random actions replace a share of the policy's
-(``rlcore/exploration.py``: epsilon-random as HER, or held for several steps), and
+intrinsic bonus, and hears when the episodes end (``end_episodes``); with ``explore`` the run's
+random actions replace a share of the policy's (``rlcore/exploration.py``: epsilon-random as
+HER, or held for several steps), and
 ``random_actions`` replaces all of them (the warm-up epochs); ``reset_options`` go to the
 GoalEnv's reset (where the objects start: ``sims/goal_env.py``). Its stages are timed on the
 method's ``timer`` (``env_reset``, ``env_step`` less the env's own ``render``, read from the
