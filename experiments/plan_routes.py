@@ -215,6 +215,17 @@ def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> 
     return rows, summary
 
 
+def finish(path: str | None, fields: list[str], rows: list[dict]) -> None:
+    """Write ``rows`` as CSV to ``path``; with no path, exit with a message if there were none."""
+    if path:
+        with open(path, "w", newline="") as out:
+            writer = csv.DictWriter(out, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(rows)
+    elif not rows:
+        sys.exit("no plans were made")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="REPlan-on-state run folders with their checkpoints")
@@ -230,13 +241,7 @@ def main() -> None:
         rows, summary = routes(run, args.oracle_hop, args.oracle_pool)
         all_rows += rows
         print(json.dumps(summary))
-    if args.csv:
-        with open(args.csv, "w", newline="") as out:
-            writer = csv.DictWriter(out, fieldnames=FIELDS)
-            writer.writeheader()
-            writer.writerows(all_rows)
-    elif not all_rows:
-        sys.exit("no plans were made")
+    finish(args.csv, FIELDS, all_rows)
 
 
 if __name__ == "__main__":
