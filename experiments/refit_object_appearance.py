@@ -9,7 +9,9 @@ as ``replan-bench diagnose`` does, on the same held-out labelled frames (``colle
 ``DIAGNOSE_SEED``): robot and object mask IoU, the object position probe's error, the chosen
 cell's hit rate. DRM's weights are the run's; only the prototypes change. One JSON line per run:
 the run's own ``diagnose.json`` scores (``before_*``) next to the refitted ones, and whether
-each meets the discovery criterion (robot IoU >= 0.7, object IoU >= 0.6, position error <= 0.02 m).
+each meets the discovery criterion (robot IoU >= 0.7, object IoU >= 0.6, position error <= 0.02 m);
+also the share of those frames in which the object shows and the position error on them alone
+(``discovered_on_visible_frames``: the criterion with that error).
 
     OMP_NUM_THREADS=1 .venv/bin/python experiments/refit_object_appearance.py RUN [RUN ...]
 """
@@ -55,6 +57,10 @@ def refit(run: str) -> dict:
     line["before_discovered"] = discovered(before)
     line.update({k: after[k] for k in KEYS})
     line["discovered"] = discovered(after)
+    # the frames the arm does not hide the object in (``rlcore.probes.object_position_scores``)
+    line.update({k: after.get(k) for k in ("object_visible_share", "object_position_error_visible_m")})
+    line["discovered_on_visible_frames"] = discovered({**after, "object_position_error_m":
+                                                       after.get("object_position_error_visible_m", np.inf)})
     return line
 
 

@@ -20,14 +20,15 @@ POLICY_EPISODES = 4  # fresh episodes of the trained policy for REM's accuracy a
 
 
 def collect_labelled(env, episodes: int, seed: int, every: int | None = None) -> dict[str, np.ndarray]:
-    """Random-exploration images with their robot/object masks and object positions, every
-    ``every`` steps (default: 10 frames an episode), and the episode each frame comes from."""
+    """Random-exploration images with their robot/object masks, object positions and each goal
+    object's visible pixel count, every ``every`` steps (default: 10 frames an episode), and the
+    episode each frame comes from."""
     labels = env.unwrapped.segmentation_labels
     scene = env.unwrapped.scene
     every = every or max(1, scene.horizon // 10)
     goal_objects = [n for n in scene.goal_targets if n != "ee"]
     policy = StickyRandomActions(1, env.action_space.shape[0], np.random.default_rng(seed))
-    images, robot, objects, xy, episode_of = [], [], [], [], []
+    images, robot, objects, pixels, xy, episode_of = [], [], [], [], [], []
     for episode in range(episodes):
         env.reset(seed=seed * 10_000 + episode)
         for t in range(scene.horizon):
@@ -36,10 +37,12 @@ def collect_labelled(env, episodes: int, seed: int, every: int | None = None) ->
                 images.append(env.unwrapped.render_rgb())
                 robot.append(seg == labels["robot"])
                 objects.append(np.isin(seg, [labels[n] for n in goal_objects]))
+                pixels.append([int((seg == labels[n]).sum()) for n in goal_objects])
                 xy.append([env.unwrapped.object_position(n)[:2] for n in goal_objects])
                 episode_of.append(episode)
             env.step(policy()[0])
     return {"images": np.stack(images), "robot": np.stack(robot), "objects": np.stack(objects),
+            "object_pixels": np.asarray(pixels, dtype=np.int64).reshape(len(images), len(goal_objects)),
             "object_xy": np.asarray(xy, dtype=np.float64).reshape(len(images), -1),
             "episode": np.asarray(episode_of)}
 
@@ -47,11 +50,23 @@ def collect_labelled(env, episodes: int, seed: int, every: int | None = None) ->
 def object_position_scores(features: np.ndarray, data: dict[str, np.ndarray]) -> dict[str, float]:
     """The objects' planar positions read from ``features`` by a linear map fitted on the even
     episodes and measured on the odd ones (the object barely moves within an episode, so a split
-    by episode tests positions the map was not fitted on), next to a probe that ignores the image."""
+    by episode tests positions the map was not fitted on), next to a probe that ignores the image.
+
+    Where ``data`` counts each object's visible pixels (``collect_labelled``), also the share of
+    the measured frames in which every goal object shows, and the same probe's error on those
+    frames alone: no encoder of a single frame can place an object the arm hides, so the first
+    error counts hidden frames and the second says how well the visible ones are read."""
     fit = data["episode"] % 2 == 0
-    return {"object_position_error_m": linear_probe_error(features, data["object_xy"], fit),
-            # what the error above must beat to mean anything (pusher_1's puck starts in a narrow strip)
-            "object_position_spread_m": linear_probe_error(np.zeros((len(features), 0)), data["object_xy"], fit)}
+    scores = {"object_position_error_m": linear_probe_error(features, data["object_xy"], fit),
+              # what the error above must beat to mean anything (pusher_1's puck starts in a narrow strip)
+              "object_position_spread_m": linear_probe_error(np.zeros((len(features), 0)), data["object_xy"], fit)}
+    if "object_pixels" in data:
+        visible = (data["object_pixels"] > 0).all(axis=1)
+        scores["object_visible_share"] = float(visible[~fit].mean())
+        if (visible & ~fit).any():
+            scores["object_position_error_visible_m"] = linear_probe_error(features, data["object_xy"], fit,
+                                                                           measure=visible & ~fit)
+    return scores
 
 
 def iou(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -59,20 +74,22 @@ def iou(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.logical_and(pred, truth).sum() / union) if union else 1.0
 
 
-def linear_probe_error(features: np.ndarray, targets: np.ndarray, fit: np.ndarray | None = None) -> float:
-    """Mean Euclidean error (per object) on the frames outside ``fit`` (default: the first half) of a
-    linear map fitted on the frames in it: Huber regression per coordinate, or the mean position
-    when there are no features."""
+def linear_probe_error(features: np.ndarray, targets: np.ndarray, fit: np.ndarray | None = None,
+                       measure: np.ndarray | None = None) -> float:
+    """Mean Euclidean error (per object) on the frames in ``measure`` (default: those outside
+    ``fit``; ``fit`` defaults to the first half) of a linear map fitted on the frames in ``fit``:
+    Huber regression per coordinate, or the mean position when there are no features."""
     from sklearn.linear_model import HuberRegressor
 
     if fit is None:
         fit = np.arange(len(features)) < len(features) // 2
+    measure = ~fit if measure is None else measure
     if features.shape[1] == 0:
-        predicted = np.broadcast_to(targets[fit].mean(0), targets[~fit].shape)
+        predicted = np.broadcast_to(targets[fit].mean(0), targets[measure].shape)
     else:
         predicted = np.stack([HuberRegressor(alpha=0.0, max_iter=1000).fit(features[fit], targets[fit, j])
-                              .predict(features[~fit]) for j in range(targets.shape[1])], axis=1)
-    residual = (predicted - targets[~fit]).reshape(int((~fit).sum()), -1, 2)
+                              .predict(features[measure]) for j in range(targets.shape[1])], axis=1)
+    residual = (predicted - targets[measure]).reshape(int(measure.sum()), -1, 2)
     return float(np.linalg.norm(residual, axis=-1).mean())
 
 

@@ -20,6 +20,8 @@ SCORE_NAMES = {
     "object_iou": "DRM object mask vs ground truth (target >= 0.6)",
     "object_position_error_m": "object position from the latent (REPlan: z^where), linear probe (target <= 0.02 m)",
     "object_position_spread_m": "the same for a probe that ignores the image",
+    "object_visible_share": "measured frames in which every goal object shows (the arm hides the rest)",
+    "object_position_error_visible_m": "the position probe's error on those frames alone",
     "object_cell_hit_rate": "frames whose chosen cell is on the object",
     "object_cell_hit_rate_top_pres": "the same had the most present cell been chosen",
     "reconstruction_mse": "per pixel, images in [0, 1]",

@@ -174,7 +174,7 @@ def render_pair(env) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = None) -> tuple[dict, dict]:
     """``rlcore.probes.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
     each rendered by both simulators: (the physics simulator's data, the other's). Both share the
-    object positions and episode numbers; only the images and masks differ."""
+    object positions and episode numbers; only the images, masks and visible pixel counts differ."""
     base = env.unwrapped
     labels, scene = base.segmentation_labels, base.scene
     every = every or max(1, scene.horizon // 10)
@@ -199,7 +199,9 @@ def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = No
     for key in ("own", "other"):
         segs = np.stack([seg for _, seg in frames[key]])
         data.append({"images": np.stack([rgb for rgb, _ in frames[key]]), "robot": segs == labels["robot"],
-                     "objects": np.isin(segs, object_ids), **shared})
+                     "objects": np.isin(segs, object_ids),
+                     "object_pixels": np.stack([(segs == i).sum(axis=(1, 2)) for i in object_ids], axis=1)
+                     .astype(np.int64), **shared})
     return data[0], data[1]
 
 

@@ -621,6 +621,22 @@ def test_position_probe_ignores_a_few_wrong_frames_but_counts_them():
     assert linear_probe_error(np.zeros((400, 0)), xy) > 0.1  # the probe that ignores the image
 
 
+def test_position_scores_also_measure_the_frames_where_the_object_shows():
+    from rlcore.probes import object_position_scores
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.2, 0.2, (400, 2))
+    features = 3.0 * xy + rng.normal(0, 0.001, xy.shape)
+    hidden = rng.random(400) < 0.1
+    features[hidden] = rng.uniform(-1, 1, (int(hidden.sum()), 2))  # a hidden object: the cell is elsewhere
+    data = {"object_xy": xy, "episode": np.arange(400) // 10, "object_pixels": np.where(hidden, 0, 25)[:, None]}
+    scores = object_position_scores(features, data)
+    assert scores["object_visible_share"] == pytest.approx(1 - hidden[data["episode"] % 2 == 1].mean())
+    assert scores["object_position_error_visible_m"] < 0.002 < scores["object_position_error_m"]
+    del data["object_pixels"]  # frames without pixel counts (older data): the overall error alone
+    assert set(object_position_scores(features, data)) == {"object_position_error_m", "object_position_spread_m"}
+
+
 def test_cell_hit_rate_checks_the_chosen_centre_against_the_object_mask():
     from rlcore.probes import cell_hit_rate
 

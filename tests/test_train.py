@@ -82,11 +82,12 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
 
     scores = json.loads((out / "diagnose.json").read_text())
     for key in ("robot_iou", "object_iou", "object_cell_hit_rate", "rem_accuracy_heldout", "rem_heldout_positive_rate",
-                "rem_accuracy_heldout_exploring"):
+                "rem_accuracy_heldout_exploring", "object_visible_share"):
         assert 0.0 <= scores[key] <= 1.0, key
     for key in ("object_distance_spearman", "robot_distance_spearman"):
         assert -1.0 <= scores[key] <= 1.0, key
     assert scores["object_position_error_m"] >= 0 and scores["reconstruction_mse"] > 0
+    assert scores.get("object_position_error_visible_m", 0.0) >= 0  # absent only if the arm hid the puck throughout
     assert scores["heldout_images"] == BUDGETS["smoke"].diagnose_episodes * 10  # 10 frames an episode
 
     (out / "diagnose.json").unlink()
