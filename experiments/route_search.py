@@ -1,4 +1,4 @@
-"""Is it the data, the search or REM? Exact searches over a REPlan-on-state run's seen states.
+"""Is it the data, the search, REM or the policy? Exact searches over a REPlan-on-state run's seen states.
 
 ``plan_routes.py`` finds that no CEM plan of a ``pusher_1`` run routes the puck around the U, and
 that CEM with an oracle metric (R = 1 for a wall-clear leg of at most M metres, else 0) finds no
@@ -9,26 +9,35 @@ seeded acting as the run's own evaluations):
 
 * **Data.** The seen object positions, on a 1 cm grid, are the nodes of a graph whose edges are
   the oracle's hops (a straight leg of at most ``--max-hop`` metres that keeps the object's
-  footprint off every obstacle). A breadth-first search gives the fewest hops from the episode's
-  start to its goal (``hops_pool``: over the planner's pool of seen states; ``hops_replay``: over
-  the whole replay buffer), or none. The planner makes N + 1 hops.
+  footprint off every obstacle). A shortest-path search gives the shortest route of at most N + 1
+  hops (the planner's) from the episode's start to its goal, and its hops (``hops_pool``: over the
+  planner's pool of seen states; ``hops_replay``: over the whole replay buffer), or none.
 * **REM.** The best chain of N subgoals under REM, by dynamic programming over ``--nodes`` states
   drawn from the planner's pool: the chain that maximises the sum of log R over its N + 1 hops
   (the planner's default objective, each R floored as the planner floors it), against CEM's
   first plan. For each: that score, whether its route is wall-clear and whether a subgoal takes
   the object out of the obstacles' bounding box. If the exact best chain under REM crosses a
   wall, a better search would not route the plans around: REM's scores would have to change.
+* **The policy** (``--execute``). Where the pool holds a route of at most N + 1 hops, the
+  evaluation episode is played again with the planner's plans replaced by that route: each
+  subgoal is the seen state in the route's cell whose end effector is nearest the object, or with
+  ``--arm behind`` that state with its end effector moved just behind the object on the hop's push
+  side. Reported: the subgoals whose object part (and, alone, whose arm part) the policy reached
+  within the task's success radius by the end of their segment, and the episode's outcome.
 
 One CSV row per evaluation goal (``--csv``) and a summary per run on stdout.
 
-    OMP_NUM_THREADS=1 .venv/bin/python experiments/route_search.py RUN [RUN ...] --csv OUT.csv [--max-hop 0.3] [--nodes 512] [--goals 10]
+    OMP_NUM_THREADS=1 .venv/bin/python experiments/route_search.py RUN [RUN ...] --csv OUT.csv [--max-hop 0.3] [--nodes 512] \
+        [--goals 10] [--execute [--arm behind]]
 
 Measured answer (PyBullet ``pusher_1``, the two ``rem.goal_attempts`` runs at 200,000 env steps and
 the REPlan-on-state ``long`` run at 1,000,000; ``results/route_search_pusher1.csv``, ``_summary.jsonl``):
 from the task's starts the data hold no route at all; with training starts anywhere the planner's
 pool holds a 4-hop route to every goal, which CEM with the oracle did not find, REM's exact best
 chain crosses a wall on every goal, and the policy given the route reaches none of its 90
-subgoals (the first push out of the U moves the puck 1 cm on average).
+subgoals (the first push out of the U moves the puck 1 cm on average), nor does its arm follow the
+subgoals' arm part (2 of 90; none with the arm placed behind the puck,
+``results/route_search_pusher1_arm_behind.csv``).
 """
 
 from __future__ import annotations
@@ -48,8 +57,10 @@ from rlcore.true_state import ROBOT_DIMS, TrueStateLatent
 
 FIELDS = ["run", "env_steps", "goal", "start_xy", "goal_xy", "hops_pool", "hops_replay", "cem_log_R", "cem_clear",
           "cem_leaves_box", "cem_route", "rem_best_log_R", "rem_best_clear", "rem_best_leaves_box", "rem_best_route",
-          "executed_route", "executed_object_at_segment_ends", "executed_subgoals_reached", "executed_success", "executed_final_distance_m"]
+          "executed_route", "executed_object_at_segment_ends", "executed_subgoals_reached", "executed_arm_reached",
+          "executed_success", "executed_final_distance_m"]
 GRID_M = 0.01  # seen object positions are merged onto this grid before the graph search
+ARM_GAP_M = 0.015  # --arm behind: the end effector's target this far beyond the object's footprint
 
 
 def grid_cells(coordinates: np.ndarray, column: int) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +146,8 @@ def best_chain(reachability, z_start: np.ndarray, z_goal: np.ndarray, nodes: np.
     return nodes[chain[::-1]], float(total.max())
 
 
-def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool) -> tuple[list[dict], dict]:
+def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool,
+           arm: str = "nearest") -> tuple[list[dict], dict]:
     config, scene, method = load_trained(run)
     if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
             or not hasattr(method, "rem"):
@@ -198,7 +210,13 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool) 
                     route = graphs["pool"].route(*ends_of[row["goal"]], n_subgoals + 1)
                     if not route:  # none within N + 1 hops (or, never on pusher_1, the direct leg)
                         continue
-                    subgoals = representatives["pool"][route]
+                    subgoals = representatives["pool"][route].copy()
+                    if arm == "behind":  # each subgoal's end effector just behind the puck, on its hop's push side
+                        points = np.concatenate([ends_of[row["goal"]][0][None], graphs["pool"].cells[route]])
+                        push = points[1:] - points[:-1]
+                        behind = points[1:] - push / np.linalg.norm(push, axis=1, keepdims=True) * (radius + ARM_GAP_M)
+                        subgoals[:, :2] = (behind - method.true_state.mean[:2]) / method.true_state.std[:2] \
+                            * method.latent_scale[:2]
                     # a shorter route: its last subgoal is pursued again
                     subgoals = np.concatenate([subgoals, np.repeat(subgoals[-1:], n_subgoals - len(subgoals), axis=0)])
                     method.subgoal_plan = lambda i, z, remaining, plan=subgoals: plan[-remaining:]
@@ -206,11 +224,15 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool) 
                                       random_action_p=0.0, rng=rng)
                     trajectory = metres(method, ep.latents[0])[:, column: column + 2]
                     targets = metres(method, subgoals)[:, column: column + 2]
-                    ends = trajectory[[min((k + 1) * method.segment, scene.horizon) for k in range(n_subgoals)]]
+                    at_ends = [min((k + 1) * method.segment, scene.horizon) for k in range(n_subgoals)]
+                    ends = trajectory[at_ends]
+                    arm_ends, arm_targets = metres(method, ep.latents[0])[at_ends, :2], metres(method, subgoals)[:, :2]
                     row.update({"executed_route": " ".join(f"{x:.3f},{y:.3f}" for x, y in targets),
                                 "executed_object_at_segment_ends": " ".join(f"{x:.3f},{y:.3f}" for x, y in ends),
                                 "executed_subgoals_reached": int(np.sum(np.linalg.norm(ends - targets, axis=1)
                                                                         <= scene.goal.success_radius)),
+                                "executed_arm_reached": int(np.sum(np.linalg.norm(arm_ends - arm_targets, axis=1)
+                                                                   <= scene.goal.success_radius)),
                                 "executed_success": int(ep.success[0]),
                                 "executed_final_distance_m": f"{ep.final_distance[0]:.3f}"})
     finally:
@@ -240,7 +262,9 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool) 
             "executed_mean_final_distance_m": float(np.mean([float(r["executed_final_distance_m"]) for r in executed]))
             if executed else None,
             "executed_subgoals_reached_share": float(np.mean([r["executed_subgoals_reached"] for r in executed])
-                                                     / len(cem_plan)) if executed else None})
+                                                     / len(cem_plan)) if executed else None,
+            "executed_arm_reached_share": float(np.mean([r["executed_arm_reached"] for r in executed])
+                                                / len(cem_plan)) if executed else None, "arm": arm})
     return rows, summary
 
 
@@ -254,10 +278,13 @@ def main() -> None:
     parser.add_argument("--execute", action="store_true",
                         help="also play each goal's episode again with the planner's plans replaced by the graph's "
                              "route over the planner's pool (where it has at most N + 1 hops)")
+    parser.add_argument("--arm", choices=("nearest", "behind"), default="nearest",
+                        help="with --execute, each subgoal's end effector: that of the seen state in the route's cell "
+                             "nearest the object, or just behind the object on its hop's push side")
     args = parser.parse_args()
     all_rows = []
     for run in args.runs:
-        rows, summary = search(run, args.max_hop, args.nodes, args.goals, args.execute)
+        rows, summary = search(run, args.max_hop, args.nodes, args.goals, args.execute, args.arm)
         all_rows += rows
         print(json.dumps(summary))
     finish(args.csv, FIELDS, all_rows)
