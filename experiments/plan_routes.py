@@ -215,8 +215,14 @@ def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> 
     return rows, summary
 
 
-def finish(path: str | None, fields: list[str], rows: list[dict]) -> None:
-    """Write ``rows`` as CSV to ``path``; with no path, exit with a message if there were none."""
+def report(runs: list[str], measure, path: str | None, fields: list[str]) -> None:
+    """``measure(run) -> (rows, summary)`` for each run: each summary as a JSON line on stdout, all
+    rows as CSV to ``path``; with no path, exit with a message if there were none."""
+    rows = []
+    for run in runs:
+        run_rows, summary = measure(run)
+        rows += run_rows
+        print(json.dumps(summary), flush=True)
     if path:
         with open(path, "w", newline="") as out:
             writer = csv.DictWriter(out, fieldnames=fields)
@@ -236,12 +242,7 @@ def main() -> None:
                         help="the states the oracle's plans are projected onto: the planner's pool of seen states "
                              "(its exploration states and newest collected ones) or the whole replay buffer")
     args = parser.parse_args()
-    all_rows = []
-    for run in args.runs:
-        rows, summary = routes(run, args.oracle_hop, args.oracle_pool)
-        all_rows += rows
-        print(json.dumps(summary))
-    finish(args.csv, FIELDS, all_rows)
+    report(args.runs, lambda run: routes(run, args.oracle_hop, args.oracle_pool), args.csv, FIELDS)
 
 
 if __name__ == "__main__":

@@ -44,10 +44,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
 import numpy as np
-from plan_routes import PlanRecorder, finish, leg_clear, legs_blocked, metres  # the script beside this one
+from plan_routes import PlanRecorder, leg_clear, legs_blocked, metres, report  # the script beside this one
 
 from harness.run_folder import RunFolder
 from harness.train import EVAL_SEED_BASE, evaluation_seeds, load_trained, make_envs, stored_latents
@@ -168,7 +167,7 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool,
     recorder = PlanRecorder(method)
     rng = np.random.default_rng(EVAL_SEED_BASE + config.seed)
     node_rng = np.random.default_rng(config.seed)
-    rows, ends_of = [], {}  # ends_of: each goal's object start and goal (x, y)
+    rows, starts, pool_routes = [], {}, {}  # per goal: the object's start (x, y), the pool's route
 
     def hops(route):
         return None if route is None else len(route) + 1
@@ -191,14 +190,15 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool,
                 z_goal = ep.goals[0, -1, : method.latent_dim]  # the last segment pursues the task's goal
                 start_xy = metres(method, z)[column: column + 2]
                 goal_xy = metres(method, z_goal)[column: column + 2]
-                ends_of[goal_index] = start_xy, goal_xy
+                starts[goal_index] = start_xy
+                pool_routes[goal_index] = graphs["pool"].route(start_xy, goal_xy, len(cem_plan) + 1)
                 nodes = method.pool[node_rng.choice(len(method.pool), min(n_nodes, len(method.pool)), replace=False)]
                 rem_plan, _ = best_chain(method.rem.reachability, z, z_goal, nodes, len(cem_plan))
                 cem, rem_best = describe(z, cem_plan, z_goal), describe(z, rem_plan, z_goal)
                 rows.append({
                     "run": run, "env_steps": env_steps, "goal": goal_index,
                     "start_xy": f"{start_xy[0]:.3f},{start_xy[1]:.3f}", "goal_xy": f"{goal_xy[0]:.3f},{goal_xy[1]:.3f}",
-                    "hops_pool": hops(graphs["pool"].route(start_xy, goal_xy, len(cem_plan) + 1)),
+                    "hops_pool": hops(pool_routes[goal_index]),
                     "hops_replay": hops(graphs["replay"].route(start_xy, goal_xy, len(cem_plan) + 1)),
                     "cem_log_R": f"{cem[0]:.3f}", "cem_clear": int(cem[1]), "cem_leaves_box": int(cem[2]), "cem_route": cem[3],
                     "rem_best_log_R": f"{rem_best[0]:.3f}", "rem_best_clear": int(rem_best[1]),
@@ -207,12 +207,12 @@ def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool,
             n_subgoals = len(cem_plan)
             with method.seeded_acting(EVAL_SEED_BASE + config.seed):
                 for row, seed in zip(rows, evaluation_seeds(config.seed, config.budget.eval_goals)):
-                    route = graphs["pool"].route(*ends_of[row["goal"]], n_subgoals + 1)
+                    route = pool_routes[row["goal"]]
                     if not route:  # none within N + 1 hops (or, never on pusher_1, the direct leg)
                         continue
                     subgoals = representatives["pool"][route].copy()
                     if arm == "behind":  # each subgoal's end effector just behind the puck, on its hop's push side
-                        points = np.concatenate([ends_of[row["goal"]][0][None], graphs["pool"].cells[route]])
+                        points = np.concatenate([starts[row["goal"]][None], graphs["pool"].cells[route]])
                         push = points[1:] - points[:-1]
                         behind = points[1:] - push / np.linalg.norm(push, axis=1, keepdims=True) * (radius + ARM_GAP_M)
                         subgoals[:, :2] = (behind - method.true_state.mean[:2]) / method.true_state.std[:2] \
@@ -282,12 +282,8 @@ def main() -> None:
                         help="with --execute, each subgoal's end effector: that of the seen state in the route's cell "
                              "nearest the object, or just behind the object on its hop's push side")
     args = parser.parse_args()
-    all_rows = []
-    for run in args.runs:
-        rows, summary = search(run, args.max_hop, args.nodes, args.goals, args.execute, args.arm)
-        all_rows += rows
-        print(json.dumps(summary))
-    finish(args.csv, FIELDS, all_rows)
+    report(args.runs, lambda run: search(run, args.max_hop, args.nodes, args.goals, args.execute, args.arm),
+           args.csv, FIELDS)
 
 
 if __name__ == "__main__":
