@@ -101,8 +101,10 @@ class RunSettings:
     # what REPlan's reward measures while the policy pursues the task's goal (replan/agent.py):
     # "objects", the object parts of the latent only, as the task's success does (the goal image
     # shows the arm at its start pose, which the task does not ask for); "latent", the whole latent,
-    # Eq. 12 read literally. Subgoals are always measured on the whole latent
+    # Eq. 12 read literally. Subgoals are measured on the whole latent, the robot part weighted by
+    # subgoal_robot_weight (1: Eq. 12 as written; 0: on the object parts only, as the task's goal)
     final_goal_reward: str = "objects"
+    subgoal_robot_weight: float = 1.0
     # a run folder whose trained DRM this run's DRM starts from, then trains on this run's images
     # (harness/drm_warm_start.py; e.g. the same task's PyBullet run for a SAPIEN run); "" = from scratch
     drm_init_from: str = ""
@@ -254,6 +256,8 @@ def build_config(method: str, task: str, sim: str, seed: int, budget: str, num_e
     if config.final_goal_reward not in FINAL_GOAL_REWARDS:
         raise ConfigError(f"final_goal_reward must be one of {', '.join(FINAL_GOAL_REWARDS)}, "
                           f"got {config.final_goal_reward!r}")
+    if not 0.0 <= config.subgoal_robot_weight <= 1.0:
+        raise ConfigError(f"subgoal_robot_weight must be between 0 and 1, got {config.subgoal_robot_weight!r}")
     if not info.curiosity and config.curiosity_enabled:
         raise ConfigError(f"{method} is REPlan without the curiosity module: curiosity_enabled cannot be true "
                           "(use --method replan for REPlan with curiosity)")

@@ -117,6 +117,7 @@ class REPlan(PursuesSubgoals, Method):
         self._subgoal_columns = None
         self.frozen = False
         self.latent_scale = np.ones(self.latent_dim, dtype=np.float32)  # set when DRM is frozen
+        self.subgoal_weights = self._subgoal_weights()
 
     # -- hooks the ablations (replan/ablations.py) override ------------------------------------------
     def _init_representation(self) -> None:
@@ -133,6 +134,13 @@ class REPlan(PursuesSubgoals, Method):
         weights = np.zeros(self.latent_dim, dtype=np.float32)
         for name, part in self.latent_parts().items():
             weights[part] = float(name.startswith("object"))
+        return weights
+
+    def _subgoal_weights(self) -> np.ndarray:
+        """Each latent dimension's weight in a subgoal's reward: ``subgoal_robot_weight`` on the robot
+        part, 1 on the object parts (1 everywhere for a latent without parts)."""
+        weights = np.ones(self.latent_dim, dtype=np.float32)
+        weights[self.subgoal_parts().get("robot", [])] = self.config.subgoal_robot_weight
         return weights
 
     def _make_rem(self) -> REM | None:
@@ -362,12 +370,13 @@ class REPlan(PursuesSubgoals, Method):
         return np.concatenate([targets, flags], axis=1)
 
     def latent_reward(self, achieved, goal):
-        """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final."""
+        """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final, the
+        robot part weighted by ``subgoal_robot_weight`` for a subgoal."""
         distance = np.abs(achieved - goal[..., : self.latent_dim])
         if goal.shape[-1] == self.latent_dim:  # no flag: the whole latent
-            return -distance.sum(axis=-1)
+            return -(distance * self.subgoal_weights).sum(axis=-1)
         final = goal[..., self.latent_dim:] > 0.5
-        return -(distance * np.where(final, self.final_goal_weights, 1.0)).sum(axis=-1)
+        return -(distance * np.where(final, self.final_goal_weights, self.subgoal_weights)).sum(axis=-1)
 
     def goal_sampler(self, rng):
         return lambda n: self.pool[rng.integers(0, len(self.pool), size=n)]

@@ -1,0 +1,1 @@
+subgoal_robot_weight: 0.0
