@@ -57,6 +57,25 @@ def test_the_final_goal_is_measured_on_the_objects_and_a_subgoal_on_the_whole_la
     np.testing.assert_allclose(method.latent_reward(achieved, target), [-3.0, -3.5])  # a bare latent: everything
 
 
+@pytest.mark.parametrize("name", ["replan", "replan-no-drm"])
+def test_subgoal_robot_weight_scales_the_robot_part_of_a_subgoals_reward_only(name):
+    method = _method(name, subgoal_robot_weight=0.25)
+    achieved = np.zeros((1, method.latent_dim), np.float32)
+    target = np.ones_like(achieved)
+    robot = method.subgoal_parts().get("robot", np.arange(0))
+    expected = -(method.latent_dim - 0.75 * len(robot))  # 1 per object column, 0.25 per robot column
+    np.testing.assert_allclose(method.policy_goals(target, final=False).shape[1], method.goal_dim)
+    np.testing.assert_allclose(method.latent_reward(achieved, method.policy_goals(target, final=False)), [expected])
+    if method.final_goal_weights is not None:  # the task's goal still measures the objects alone
+        assert len(robot) > 0
+        np.testing.assert_allclose(method.latent_reward(achieved, method.policy_goals(target, final=True)),
+                                   [-(method.latent_dim - len(robot))])
+    else:  # the VAE's latent has no robot part: the weight changes nothing
+        assert expected == -method.latent_dim
+    with pytest.raises(ConfigError, match="subgoal_robot_weight must be between 0 and 1, got -1"):
+        build_config(name, "push", "pybullet", 0, "smoke", overrides={"subgoal_robot_weight": -1})
+
+
 def test_the_policy_is_told_which_goal_it_pursues():
     method = _method()
     envs = FakeEnvs(2, SPEC.horizon)
