@@ -203,10 +203,12 @@ def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> 
         "R_reached": float(np.mean(reached_r)) if reached_r else None,
         "R_missed": float(np.mean(missed_r)) if missed_r else None,
     }
-    box_low, box_high = (np.asarray(corner) for corner in scene.obstacle_bounds(radius))
+    bounds = scene.obstacle_bounds(radius)  # None for a task without obstacles
     for name, latents in (("planner_pool", method.pool), ("replay", stored_latents(run, config, scene, method).reshape(-1, method.latent_dim))):
-        xy = metres(method, latents)[:, column: column + 2]
-        summary[f"{name}_states_object_outside_obstacle_box"] = int(np.sum(((xy < box_low) | (xy > box_high)).any(1)))
+        if bounds is not None:
+            box_low, box_high = (np.asarray(corner) for corner in bounds)
+            xy = metres(method, latents)[:, column: column + 2]
+            summary[f"{name}_states_object_outside_obstacle_box"] = int(np.sum(((xy < box_low) | (xy > box_high)).any(1)))
         summary[f"{name}_states"] = len(latents)
     if oracle_hop is not None:
         summary.update({"oracle_hop_m": oracle_hop, "oracle_pool": oracle_pool,

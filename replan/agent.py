@@ -175,6 +175,8 @@ class REPlan(PursuesSubgoals, Method):
         # held out: this epoch's trajectories of the current policy, before REM trains on them
         with self.timer.stage("reachability"):
             metrics = {"charts/rem_accuracy_heldout": self.rem.accuracy(trajectories, rng, n=512)}
+            if len(recent) > 1:
+                metrics["charts/rem_cross_episode_positive_rate"] = self.rem.cross_episode_positive_rate(recent, rng)
             if attempts is not None and len(attempts[2]):
                 metrics.update(self._attempt_scores(attempts, rng))
             for _ in range(self.config.budget.rem_steps_per_epoch):

@@ -65,12 +65,16 @@ class REMConfig:
     positive_steps: int | None = None  # None: one planning segment (positive_steps_for)
     negative_factor: float = 2.0
     attempt_share: float = 0.0  # of each batch, from the policy's subgoal attempts (see above)
+    cross_episode_negatives: float = 0.0  # of the time-based negatives, pairs from two different episodes
     goal_attempts: bool = False  # with attempt_share: the goal's own last segment is an attempt too
 
     def __post_init__(self):  # checked when build_config applies an override, before a run folder is written
         if not 0.0 <= self.attempt_share < 1.0:
             raise ConfigError(f"rem.attempt_share must be in [0, 1) (the rest of each batch is time-based "
                               f"pairs), got {self.attempt_share!r}")
+        if not 0.0 <= self.cross_episode_negatives <= 1.0:
+            raise ConfigError(f"rem.cross_episode_negatives is a share of the negatives, between 0 and 1, "
+                              f"got {self.cross_episode_negatives!r}")
         if self.goal_attempts and not self.attempt_share:
             raise ConfigError("rem.goal_attempts adds the goal's segments to the attempts REM learns from; "
                               "set rem.attempt_share above 0 as well")
@@ -101,8 +105,10 @@ class ReachabilityNet(nn.Module):
         return self.net(torch.cat([z_from, z_to, z_to - z_from], dim=-1)).squeeze(-1)
 
 
-def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: float, rng: np.random.Generator):
-    """Balanced pairs from (E, T+1, D) latent trajectories -> (z_i, z_j, label)."""
+def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: float, rng: np.random.Generator,
+                 cross_episode: float = 0.0):
+    """Balanced pairs from (E, T+1, D) latent trajectories -> (z_i, z_j, label); ``cross_episode``
+    of the negatives are two states of two different episodes, any steps (with E >= 2)."""
     E, L, _ = trajectories.shape
     neg_gap = int(np.ceil(negative_factor * k)) + 1
     if neg_gap >= L:
@@ -119,7 +125,12 @@ def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: floa
     i = np.concatenate([i_pos, i_neg])
     j = np.concatenate([j_pos, j_neg])
     label = np.concatenate([np.ones(half), np.zeros(n - half)]).astype(np.float32)
-    return trajectories[ep, i], trajectories[ep, j], label
+    ep_j = ep.copy()
+    cross = round(cross_episode * (n - half)) if E > 1 else 0
+    if cross:  # the last ``cross`` negatives: j from another episode, both steps anywhere
+        ep_j[n - cross:] = (ep[n - cross:] + rng.integers(1, E, size=cross)) % E
+        i[n - cross:], j[n - cross:] = rng.integers(0, L, size=(2, cross))
+    return trajectories[ep, i], trajectories[ep_j, j], label
 
 
 class REM:
@@ -145,7 +156,8 @@ class REM:
         on ``attempts`` (starts, subgoals, reached), when there are any."""
         n = self.config.batch_size
         n_attempts = round(self.config.attempt_share * n) if attempts is not None and len(attempts[2]) else 0
-        zi, zj, y = sample_pairs(trajectories, n - n_attempts, self.k, self.config.negative_factor, rng)
+        zi, zj, y = sample_pairs(trajectories, n - n_attempts, self.k, self.config.negative_factor, rng,
+                                 self.config.cross_episode_negatives)
         if n_attempts:
             pick = rng.integers(0, len(attempts[2]), size=n_attempts)
             zi, zj = np.concatenate([zi, attempts[0][pick]]), np.concatenate([zj, attempts[1][pick]])
@@ -166,6 +178,19 @@ class REM:
         zi, zj, y = sample_pairs(trajectories, n, self.k, self.config.negative_factor, rng)
         reachable = self.reachability(zi, zj) > 0.5
         return {"accuracy": float((reachable == (y > 0.5)).mean()), "positive_rate": float(reachable.mean())}
+
+    @torch.no_grad()
+    def cross_episode_positive_rate(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 512) -> float:
+        """The share of pairs of states from two different episodes (any steps) that REM calls
+        reachable: the pairs the planner asks about, between a start and a seen state of another
+        episode, which time-based pairs never show it."""
+        E, L, _ = trajectories.shape
+        if E < 2:
+            raise ValueError("pairs from two different episodes need at least two episodes")
+        a = rng.integers(0, E, size=n)
+        b = (a + rng.integers(1, E, size=n)) % E
+        ta, tb = rng.integers(0, L, size=(2, n))
+        return float((self.reachability(trajectories[a, ta], trajectories[b, tb]) > 0.5).mean())
 
     def accuracy(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> float:
         return self.pair_scores(trajectories, rng, n)["accuracy"]

@@ -13,6 +13,7 @@ from harness.train import make_method
 from replan.curiosity import CuriosityConfig, EpisodicCuriosity
 from replan.planner import CEMPlanner, PlannerConfig
 from replan.rem import REM, REMConfig, positive_steps_for, sample_pairs
+from rlcore.errors import ConfigError
 from rlcore.her import HERConfig, HERReplayBuffer
 from rlcore.method import EnvSpec
 from rlcore.td3 import TD3, TD3Config
@@ -290,6 +291,22 @@ def test_rem_pairs_are_labelled_by_their_step_distance():
     assert np.all(gap[y == 1] <= k) and np.all(gap[y == 1] >= 0)
     assert np.all(gap[y == 0] > 2 * k)
     assert abs(y.mean() - 0.5) < 1e-9
+
+
+def test_cross_episode_negatives_pair_two_episodes_and_rem_reports_how_it_scores_them():
+    T, k, E = 60, 5, 4
+    # latent = (episode, time): which episode and step each state of a pair came from
+    traj = np.stack(np.broadcast_arrays(np.arange(E, dtype=np.float32)[:, None, None],
+                                        np.arange(T + 1, dtype=np.float32)[None, :, None]), axis=-1)[..., 0, :]
+    zi, zj, y = sample_pairs(traj, 1000, k, 2.0, np.random.default_rng(0), cross_episode=0.5)
+    same = zi[:, 0] == zj[:, 0]
+    assert abs(y.mean() - 0.5) < 1e-9 and np.all(same[y == 1])  # positives stay within one episode
+    assert (~same[y == 0]).sum() == 250 and np.all((zj - zi)[(y == 0) & same, 1] > 2 * k)
+    assert np.all(sample_pairs(traj[:1], 100, k, 2.0, np.random.default_rng(0), cross_episode=1.0)[0][:, 0] == 0)
+    rem = REM(2, T, REMConfig(cross_episode_negatives=0.5), segment=k)
+    assert 0.0 <= rem.cross_episode_positive_rate(traj, np.random.default_rng(1)) <= 1.0
+    with pytest.raises(ConfigError, match="rem.cross_episode_negatives is a share of the negatives"):
+        REMConfig(cross_episode_negatives=1.5)
 
 
 def _drifting_walks(rng, n, T=100):

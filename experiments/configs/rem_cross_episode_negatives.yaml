@@ -1,0 +1,1 @@
+rem: {cross_episode_negatives: 0.5}
