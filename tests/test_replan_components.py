@@ -337,6 +337,33 @@ def test_rem_learns_reachability_on_trajectories():
     assert 0.3 < moving["positive_rate"] < 0.7 and moving["accuracy"] > 0.85
 
 
+def _walks_past_still_objects(rng, n, T=100):
+    """An arm that drifts (``_drifting_walks``) and an object that never moves, placed anywhere in
+    [-1, 1]^2 per episode: no trajectory ever shows the object's part change."""
+    objects = np.repeat(rng.uniform(-1, 1, size=(n, 1, 2)), T + 1, axis=1)
+    return np.concatenate([_drifting_walks(rng, n, T), objects], axis=2).astype(np.float32)
+
+
+def test_cross_episode_negatives_keep_rem_from_calling_an_object_never_seen_moving_reachable():
+    rng = np.random.default_rng(0)
+    walks, probe = _walks_past_still_objects(rng, 300), _walks_past_still_objects(rng, 400)
+    # a step the arm makes in 5 steps, with the object somewhere else, as a plan across episodes asks
+    a, t = rng.integers(0, 200, size=400), rng.integers(0, 96, size=400)
+    b = a + 200
+    target = np.concatenate([probe[a, t + 5, :2], probe[b, 0, 2:]], axis=1)
+    far = np.linalg.norm(target[:, 2:] - probe[a, t, 2:], axis=1) > 0.5
+    called_reachable = {}
+    for share in (0.0, 0.5):
+        torch.manual_seed(0)
+        rem = REM(4, horizon=100, config=REMConfig(cross_episode_negatives=share), segment=25)
+        batches = np.random.default_rng(1)
+        for _ in range(600):
+            rem.train_step(walks, batches)
+        called_reachable[share] = float((rem.reachability(probe[a, t][far], target[far]) > 0.5).mean())
+        assert rem.accuracy(probe, np.random.default_rng(2)) > 0.8  # the time-based pairs are still right
+    assert called_reachable[0.0] > 0.5 > 0.2 > called_reachable[0.5], called_reachable
+
+
 # --- HER ---------------------------------------------------------------------------------------
 def _episode(T, goal_value):
     achieved = np.arange(T + 1, dtype=np.float32)[:, None]
