@@ -48,7 +48,8 @@ evaluation during training), from ``metrics.jsonl`` (what ``replan-bench compare
 curves plot): epoch, env steps, success rate, mean final distance, and REM's logged held-out
 accuracy at that epoch where the method has a REM. ``--epochs-csv``: one row per (run, epoch), from
 ``metrics.jsonl``: env steps and every ``charts/`` and ``train/`` value logged that epoch (plans,
-subgoals reached, REM accuracy, moved-object share, curiosity bonus, training success).
+subgoals reached, REM accuracy, moved-object share, curiosity bonus, training success); with
+``--epochs-block N``, their means per run and N env steps instead.
 
 ``lines``: JSON lines (what ``drm_discovery_probe.py``, ``rem_ceiling.py`` and the other probes
 print, one line per measurement) as one CSV, the union of their fields as columns, a ``file``
@@ -244,7 +245,25 @@ def cmd_runs(args) -> None:
     if args.evals_csv:
         write_csv(args.evals_csv, list(eval_rows[0]), eval_rows)
     if args.epochs_csv:
-        write_csv(args.epochs_csv, epoch_keys, epoch_rows)
+        write_csv(args.epochs_csv, epoch_keys, block_means(epoch_rows, args.epochs_block) if args.epochs_block else epoch_rows)
+
+
+def block_means(epoch_rows: list[dict], block: int) -> list[dict]:
+    """Per run, the mean of each logged value over the epochs in each ``block`` env steps
+    ((0, block], (block, 2 block], ...); ``epoch`` is the block's last epoch, ``env_steps`` its end."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in epoch_rows:
+        end = -(-int(row["env_steps"]) // block) * block
+        groups.setdefault((row["run"], end), []).append(row)
+    means = []
+    for (run, end), rows in groups.items():
+        mean = {"run": run, "epoch": rows[-1]["epoch"], "env_steps": end}
+        for key in {k for r in rows for k in r} - {"run", "epoch", "env_steps"}:
+            values = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
+            if values:
+                mean[key] = round(sum(values) / len(values), 4)
+        means.append(mean)
+    return means
 
 
 # -- lines -----------------------------------------------------------------------------------------
@@ -335,6 +354,8 @@ def main() -> None:
     p.add_argument("--goals-csv", help="also one row per (run, evaluation goal)")
     p.add_argument("--evals-csv", help="also one row per (run, evaluation during training)")
     p.add_argument("--epochs-csv", help="also one row per (run, epoch): its charts/ and train/ values")
+    p.add_argument("--epochs-block", type=int, help="with --epochs-csv: one row per run and this many env steps, "
+                                                    "the means of its epochs")
     p.set_defaults(func=cmd_runs)
     p = sub.add_parser("lines", help="JSON-lines files as one CSV")
     p.add_argument("files", nargs="+")

@@ -5,7 +5,7 @@ A REPlan run on the true state plans its subgoals over seen states of *other* ep
 trained run and, with its policy unchanged, plays the run's evaluation (its 30 fixed goals, the
 same seeded acting as ``harness.train.evaluate``) with:
 
-* ``run``: the run's own REM, as in training;
+* ``run-rem``: the run's own REM, as in training;
 * ``fresh-cross-S``: a fresh REM trained on the run's newest stored episodes, with a share S of its
   negatives two states of two different episodes (``rem.cross_episode_negatives``; S = 0 is the
   run's own time-based labels, retrained);
@@ -57,6 +57,7 @@ PAIRS = 2_000  # random pool pairs REM is described on
 
 def train_rem(method, scene, config, trajectories: np.ndarray, cross: float, steps: int, seed: int) -> REM:
     """A fresh REM of the run's shape, ``steps`` Adam steps on pairs of ``trajectories``."""
+    torch.manual_seed(seed)
     rem = REM(method.latent_dim, scene.horizon, dataclasses.replace(config.rem, cross_episode_negatives=cross),
               segment=method.segment)
     rng = np.random.default_rng(seed)
@@ -133,7 +134,7 @@ def swap(run: str, cross_shares: list[float], steps: int) -> tuple[list[dict], d
     env_steps = RunFolder(run).load_checkpoint()["state"]["env_steps"]
     trajectories = stored_latents(run, config, scene, method)[-EPISODES:]
     head = {"run": run, "env_steps": env_steps}
-    rems = [("run", method.rem)] + [(f"fresh-cross-{share:g}",
+    rems = [("run-rem", method.rem)] + [(f"fresh-cross-{share:g}",
                                      train_rem(method, scene, config, trajectories, share, steps, config.seed))
                                     for share in cross_shares]
     rows = []

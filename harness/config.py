@@ -294,6 +294,9 @@ def config_from_dict(data: dict) -> RunConfig:
     curiosity = data.get("curiosity")
     if isinstance(curiosity, dict) and "reset_each_episode" not in curiosity:  # ... and cleared its memory each episode
         data["curiosity"] = {**curiosity, "reset_each_episode": True}
+    rem = data.get("rem")
+    if isinstance(rem, dict) and "cross_episode_negatives" not in rem:  # ... and drew REM's negatives within episodes
+        data["rem"] = {**rem, "cross_episode_negatives": 0.0}
     planner = data.get("planner")
     if isinstance(planner, dict) and "objective" not in planner:  # ... and scored its plans by the sum (or min)
         planner = dict(planner)

@@ -18,15 +18,24 @@ Choices where the paper is silent:
 - ``negative_factor = 2`` (the episodic-curiosity reference uses 5 at longer horizons, which at
   T = 500, k = 80 would leave almost no negatives); k is capped so that negatives, more than
   ``negative_factor * k`` steps apart, still fit in a T-step episode;
+- **half the negatives are pairs of two different episodes** (``cross_episode_negatives``, any
+  steps of each). The planner asks REM about hops from the current state to seen states of other
+  episodes, which pairs of one trajectory never show: there an object keeps its episode's
+  position while the arm moves, and a REM trained on such pairs alone extrapolates to a pair whose
+  object lies elsewhere with logits in the hundreds, calling almost every such hop reachable, so
+  the planner's objective is flat and its subgoals arbitrary (``experiments/planner_rem_swap.py``,
+  docs/results.md). Another episode's state is not always out of reach, but for the current
+  policy it mostly is, which is what R stands for;
 - the pair is fed as [z_i, z_j, z_j - z_i] so the first layer sees the displacement directly;
 - batches are balanced: half positives, half negatives.
 
 Attempts (``attempt_share``, off by default; not in the paper): that share of each batch is drawn
 from the policy's own subgoal attempts in training, (latent at the segment's start, the subgoal,
 reached or not), labelled by their outcome (the warm-up's random-action episodes included).
-Time-based pairs only ever contrast states of one trajectory, so a hop to an object position no
-trajectory went to from there (the far side of a wall) is never labelled, and REM extrapolates
-"reachable"; a failed attempt at it is a negative.
+Time-based pairs within one trajectory never label a hop to an object position no trajectory went
+to from there (the far side of a wall), and those across episodes call every hop to another
+episode's state unreachable alike; a failed attempt at such a hop is a negative, a reached one a
+positive.
 Attempts are drawn as they came, not balanced: their labels are the rate at which the policy
 reaches its subgoals, the quantity R stands for. With ``goal_attempts`` the last segment of each
 training episode is an attempt too (its latent where the policy began pursuing the goal, the goal,
@@ -65,7 +74,7 @@ class REMConfig:
     positive_steps: int | None = None  # None: one planning segment (positive_steps_for)
     negative_factor: float = 2.0
     attempt_share: float = 0.0  # of each batch, from the policy's subgoal attempts (see above)
-    cross_episode_negatives: float = 0.0  # of the time-based negatives, pairs from two different episodes
+    cross_episode_negatives: float = 0.5  # of the time-based negatives, pairs from two different episodes
     goal_attempts: bool = False  # with attempt_share: the goal's own last segment is an attempt too
 
     def __post_init__(self):  # checked when build_config applies an override, before a run folder is written

@@ -307,6 +307,10 @@ def test_cross_episode_negatives_pair_two_episodes_and_rem_reports_how_it_scores
     assert 0.0 <= rem.cross_episode_positive_rate(traj, np.random.default_rng(1)) <= 1.0
     with pytest.raises(ConfigError, match="rem.cross_episode_negatives is a share of the negatives"):
         REMConfig(cross_episode_negatives=1.5)
+    data = RunConfig(method="replan").to_dict()
+    assert data["rem"]["cross_episode_negatives"] == 0.5  # the default
+    del data["rem"]["cross_episode_negatives"]
+    assert config_from_dict(data).rem.cross_episode_negatives == 0.0  # a folder from before the option
 
 
 def _drifting_walks(rng, n, T=100):
@@ -956,8 +960,8 @@ def test_frontier_goal_p_outside_zero_one_is_a_config_error(bad):
 
 def test_rem_learns_from_failed_attempts_what_time_based_pairs_never_label():
     # latents (arm, object): the arm walks, the object never moves within a trajectory, so no
-    # time-based pair contrasts two object positions and REM calls a hop that moves the object
-    # reachable; failed attempts at such hops label them
+    # pair of one trajectory contrasts two object positions and REM on those pairs alone (no
+    # cross-episode negatives) calls a hop that moves the object reachable; failed attempts label it
     rng = np.random.default_rng(0)
     arm = np.cumsum(rng.normal(0, 0.1, size=(20, 41)), axis=1)
     objects = np.repeat(rng.uniform(-1, 1, size=(20, 1)), 41, axis=1)
@@ -968,7 +972,7 @@ def test_rem_learns_from_failed_attempts_what_time_based_pairs_never_label():
     scores = {}
     for share in (0.0, 0.25):
         torch.manual_seed(0)
-        rem = REM(2, 40, REMConfig(positive_steps=5, attempt_share=share))
+        rem = REM(2, 40, REMConfig(positive_steps=5, attempt_share=share, cross_episode_negatives=0.0))
         for _ in range(300):
             rem.train_step(trajectories, rng, attempts)
         scores[share] = float(rem.reachability(np.zeros(2, np.float32), far)[0])
