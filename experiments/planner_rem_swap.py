@@ -18,14 +18,13 @@ Spearman correlation between the logit and the puck's distance between the two s
 REM's ranking follows the object); and per first plan the distance its first subgoal moves the
 object and whether that subgoal's object lies nearer the goal than the start's.
 
-Measured answer (PyBullet ``push``, seed 0, the one-subgoal run of docs/results.md at 200k env
-steps and a three-subgoal run at 134k; ``results/planner_rem_swap_push.csv``): REM's logits reach
-the hundreds on pairs across episodes, 95 % of them "reachable" in the one-subgoal run, so the
-planner's objective is flat and its subgoals arbitrary: the first subgoal takes the object farther
-from the goal on average. A REM with half its negatives across episodes is graded (5-7 % reachable,
-|logit| about 8, Spearman -0.49 with the object's distance) and the same policy reaches 33 % of the
-goals instead of 10 % (N = 1) and 30 % instead of 17 % (N = 3); without subgoals it reaches 30 %
-and 43 %.
+Measured answer (PyBullet ``push``, seed 0, 200k env steps: the one-subgoal run, a three-subgoal
+run with REM on pairs of one trajectory and one with half its negatives across episodes;
+``results/planner_rem_swap_push.csv``): a REM trained on pairs of one trajectory calls 95 % of the
+pool's pairs reachable in the one-subgoal run, with logits in the hundreds, so every plan scores
+about the same; the same policies planned by a REM with half its negatives across episodes reach
+43 % and 40 % of the goals instead of 10 % and 10 %. Without subgoals each policy does better
+still (30 %, 57 %, 50 %): on ``push`` the plans stop costing the policy, they do not help it.
 
     OMP_NUM_THREADS=1 .venv/bin/python experiments/planner_rem_swap.py RUN [RUN ...] --cross 0 0.5 --csv OUT.csv
 
