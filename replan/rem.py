@@ -3,10 +3,13 @@
 R(z_i, z_j) is the probability that the current policy reaches state j from state i. It is a
 3-layer MLP classifier on the pair of task-relevant latents (DRM's robot mask latent z^{ro,m}
 and object position latent z^{obj,where}; the caller passes the concatenation), trained with
-binary cross-entropy (Eq. 9) on pairs from the same trajectory of the current policy: positive
-when the two states are at most k steps apart, negative when more than ``negative_factor * k``
-apart; pairs in between are left unlabelled (as in episodic curiosity). DRM is frozen while REM
-trains: REM only ever sees latents, never images.
+binary cross-entropy (Eq. 9) on pairs of the current policy's trajectories: positive when two
+states of one trajectory are at most k steps apart, negative when more than ``negative_factor * k``
+apart (pairs in between are left unlabelled, as in episodic curiosity) and, for half the
+negatives, when the two states come from two different episodes (below). DRM is frozen while REM
+trains: REM only ever sees latents, never images. The curiosity bonus scores with the same REM
+(or one with its own k, ``replan/curiosity.py``), so it too calls a state far from every
+remembered one of other episodes new.
 
 Choices where the paper is silent:
 - k is **one planning segment**, t_n = T/(N+1) steps (``positive_steps_for``): the planner asks
