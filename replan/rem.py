@@ -8,8 +8,8 @@ states of one trajectory are at most k steps apart, negative when more than ``ne
 apart (pairs in between are left unlabelled, as in episodic curiosity) and, for half the
 negatives, when the two states come from two different episodes (below). DRM is frozen while REM
 trains: REM only ever sees latents, never images. The curiosity bonus scores with the same REM
-(or one with its own k, ``replan/curiosity.py``), so it too calls a state far from every
-remembered one of other episodes new.
+(or one with its own k, ``replan/curiosity.py``), so a state far from those remembered from
+earlier episodes counts as new there too.
 
 Choices where the paper is silent:
 - k is **one planning segment**, t_n = T/(N+1) steps (``positive_steps_for``): the planner asks
