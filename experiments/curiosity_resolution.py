@@ -36,12 +36,13 @@ import json
 
 import numpy as np
 import torch
+from plan_routes import load_replan_on_state  # the script beside this one
 
 from harness.run_folder import RunFolder
-from harness.train import load_trained, stored_latents
+from harness.train import stored_latents
 from replan.curiosity import EpisodicCuriosity
 from replan.rem import REM
-from rlcore.true_state import ROBOT_DIMS, TrueStateLatent
+from rlcore.true_state import ROBOT_DIMS
 
 FIELDS = ["run", "env_steps", "rem", "k", "rem_heldout_accuracy", "memory_size", "new_states", "new_bonus_mean",
           "new_share_entering", "seen_states", "seen_bonus_mean", "seen_share_entering"]
@@ -62,10 +63,7 @@ def nearest_distance(points: np.ndarray, reference: np.ndarray, chunk: int = 256
 
 def resolution(run: str, ks: list[int], steps: int, train_episodes: int, memory_episodes: int,
                new_object: float, seed: int) -> list[dict]:
-    config, scene, method = load_trained(run)
-    if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
-            or not hasattr(method, "rem"):
-        raise SystemExit(f"{run}: give a REPlan run on the true state (--method replan --representation state)")
+    config, scene, method = load_replan_on_state(run)
     env_steps = RunFolder(run).load_checkpoint()["state"]["env_steps"]
     latents = stored_latents(run, config, scene, method)
     if len(latents) < train_episodes + memory_episodes + 10:

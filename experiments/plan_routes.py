@@ -71,6 +71,15 @@ FIELDS = ["run", "env_steps", "goal", "t", "subgoals_left", "route_clear", "rout
 SAMPLES_PER_METRE = 500  # points tested per metre of a route leg for contact with an obstacle
 
 
+def load_replan_on_state(run: str):
+    """``load_trained(run)`` for a REPlan-on-state run folder; any other run exits with a message."""
+    config, scene, method = load_trained(run)
+    if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
+            or not hasattr(method, "rem"):
+        raise SystemExit(f"{run}: give a REPlan run on the true state (--method replan --representation state)")
+    return config, scene, method
+
+
 def metres(method, latents: np.ndarray) -> np.ndarray:
     """The state coordinates (end effector xyz, finger, each object's xyz) of REPlan-on-state latents."""
     return method.true_state.decode(latents, method.latent_scale)
@@ -130,10 +139,7 @@ class PlanRecorder:
 
 
 def routes(run: str, oracle_hop: float | None, oracle_pool: str = "planner") -> tuple[list[dict], dict]:
-    config, scene, method = load_trained(run)
-    if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
-            or not hasattr(method, "rem"):
-        raise SystemExit(f"{run}: give a REPlan run on the true state (--method replan --representation state)")
+    config, scene, method = load_replan_on_state(run)
     env_steps = RunFolder(run).load_checkpoint()["state"]["env_steps"]
     obj = scene.movable_objects[0]
     radius, success_radius = obj.footprint_radius, scene.goal.success_radius

@@ -38,14 +38,13 @@ import dataclasses
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from plan_routes import metres, report  # the script beside this one
+from plan_routes import PlanRecorder, load_replan_on_state, metres, report  # the script beside this one
 from scipy.stats import spearmanr
 
 from harness.run_folder import RunFolder
-from harness.train import evaluate, load_trained, make_envs, stored_latents
-from replan.rem import REM, sample_pairs
-from rlcore.true_state import ROBOT_DIMS, TrueStateLatent
+from harness.train import evaluate, make_envs, stored_latents
+from replan.rem import REM
+from rlcore.true_state import ROBOT_DIMS
 
 FIELDS = ["run", "env_steps", "n_subgoals", "variant", "success", "final_distance_m", "pool_pairs_reachable",
           "pool_pairs_median_abs_logit", "spearman_logit_object_distance", "first_subgoal_object_move_m",
@@ -55,17 +54,13 @@ PAIRS = 2_000  # random pool pairs REM is described on
 
 
 def train_rem(method, scene, config, trajectories: np.ndarray, cross: float, steps: int, seed: int) -> REM:
-    """A fresh REM of the run's shape, ``steps`` Adam steps on pairs of ``trajectories``."""
+    """A fresh REM of the run's shape, ``steps`` of its training steps on pairs of ``trajectories``."""
     torch.manual_seed(seed)
     rem = REM(method.latent_dim, scene.horizon, dataclasses.replace(config.rem, cross_episode_negatives=cross),
               segment=method.segment)
     rng = np.random.default_rng(seed)
     for _ in range(steps):
-        zi, zj, y = sample_pairs(trajectories, config.rem.batch_size, rem.k, config.rem.negative_factor, rng, cross)
-        loss = F.binary_cross_entropy_with_logits(rem.net(torch.as_tensor(zi), torch.as_tensor(zj)), torch.as_tensor(y))
-        rem.optimizer.zero_grad()
-        loss.backward()
-        rem.optimizer.step()
+        rem.train_step(trajectories, rng)
     return rem
 
 
@@ -83,31 +78,26 @@ def describe_rem(method, rem: REM, seed: int) -> dict:
             "spearman_logit_object_distance": float(spearmanr(logits, distance)[0])}
 
 
-class FirstPlans:
-    """Wraps a method's ``subgoal_plan`` to keep each episode's first plan with its goal latent."""
-
-    def __init__(self, method):
-        self.method, self.plan = method, method.subgoal_plan
-        self.plans: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        method.subgoal_plan = self
-
-    def __call__(self, i: int, z: np.ndarray, remaining: int) -> np.ndarray:
-        plan = self.plan(i, z, remaining)
-        if remaining == self.method.n_subgoals:
-            self.plans.append((np.array(z), np.array(plan), np.array(self.method._goal[i])))
-        return plan
-
-
 def play(method, config, scene) -> tuple[dict, list]:
-    """The run's evaluation with the method as it stands, and its first plans."""
-    recorder = FirstPlans(method)
+    """The run's evaluation with the method as it stands, and each episode's first plan with its
+    goal latent: (start latent, plan, goal) per episode (one environment: N plans an episode)."""
+    recorder, goals, start_episodes = PlanRecorder(method), [], method.start_episodes
+
+    def recording_start(z, z_goal, explore):
+        goals.append(np.array(z_goal[0]))
+        return start_episodes(z, z_goal, explore)
+
+    method.start_episodes = recording_start
     envs = make_envs(dataclasses.replace(config, num_envs=1), scene)
     try:
         result = evaluate(envs, method, dataclasses.replace(config, num_envs=1), scene.horizon)
     finally:
         envs.close()
-        method.subgoal_plan = recorder.plan
-    return result, recorder.plans
+        del method.start_episodes, method.subgoal_plan  # the instance's wrappers: back to the class's methods
+    if not method.n_subgoals:
+        return result, []
+    first = recorder.plans[:: method.n_subgoals]
+    return result, [(z, plan, goal) for (z, plan), goal in zip(first, goals, strict=True)]
 
 
 def plan_progress(method, plans) -> dict:
@@ -126,10 +116,7 @@ def plan_progress(method, plans) -> dict:
 
 def swap(run: str, cross_shares: list[float], steps: int) -> tuple[list[dict], dict]:
     """One row per variant of ``run``'s evaluation (the module docstring), and a summary line."""
-    config, scene, method = load_trained(run)
-    if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
-            or not hasattr(method, "rem"):
-        raise SystemExit(f"{run}: give a REPlan run on the true state (--method replan --representation state)")
+    config, scene, method = load_replan_on_state(run)
     env_steps = RunFolder(run).load_checkpoint()["state"]["env_steps"]
     trajectories = stored_latents(run, config, scene, method)[-EPISODES:]
     head = {"run": run, "env_steps": env_steps}

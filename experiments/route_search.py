@@ -46,13 +46,20 @@ import argparse
 import dataclasses
 
 import numpy as np
-from plan_routes import PlanRecorder, leg_clear, legs_blocked, metres, report  # the script beside this one
+from plan_routes import (  # the script beside this one
+    PlanRecorder,
+    leg_clear,
+    legs_blocked,
+    load_replan_on_state,
+    metres,
+    report,
+)
 
 from harness.run_folder import RunFolder
-from harness.train import EVAL_SEED_BASE, evaluation_seeds, load_trained, make_envs, stored_latents
+from harness.train import EVAL_SEED_BASE, evaluation_seeds, make_envs, stored_latents
 from replan.planner import LOG_FLOOR
 from rlcore.rollouts import run_episodes
-from rlcore.true_state import ROBOT_DIMS, TrueStateLatent
+from rlcore.true_state import ROBOT_DIMS
 
 FIELDS = ["run", "env_steps", "goal", "start_xy", "goal_xy", "hops_pool", "hops_replay", "cem_log_R", "cem_clear",
           "cem_leaves_box", "cem_route", "rem_best_log_R", "rem_best_clear", "rem_best_leaves_box", "rem_best_route",
@@ -147,10 +154,7 @@ def best_chain(reachability, z_start: np.ndarray, z_goal: np.ndarray, nodes: np.
 
 def search(run: str, max_hop: float, n_nodes: int, n_goals: int, execute: bool,
            arm: str = "nearest") -> tuple[list[dict], dict]:
-    config, scene, method = load_trained(run)
-    if config.representation != "state" or not isinstance(getattr(method, "true_state", None), TrueStateLatent) \
-            or not hasattr(method, "rem"):
-        raise SystemExit(f"{run}: give a REPlan run on the true state (--method replan --representation state)")
+    config, scene, method = load_replan_on_state(run)
     if config.planner.objective != "log_product":
         raise SystemExit(f"{run}: its planner scores plans by {config.planner.objective!r}; this search maximises "
                          "log_product, the default")

@@ -372,8 +372,8 @@ class REPlan(PursuesSubgoals, Method):
         return np.concatenate([targets, flags], axis=1)
 
     def latent_reward(self, achieved, goal):
-        """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final, the
-        robot part weighted by ``subgoal_robot_weight`` for a subgoal."""
+        """-L1 to the goal's target (Eq. 12), over the object parts for a goal flagged final, else
+        the robot part weighted by ``subgoal_robot_weight`` (without a flag column: every goal)."""
         distance = np.abs(achieved - goal[..., : self.latent_dim])
         if goal.shape[-1] == self.latent_dim:  # no flag: the whole latent
             return -(distance * self.subgoal_weights).sum(axis=-1)

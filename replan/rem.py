@@ -137,12 +137,20 @@ def sample_pairs(trajectories: np.ndarray, n: int, k: int, negative_factor: floa
     i = np.concatenate([i_pos, i_neg])
     j = np.concatenate([j_pos, j_neg])
     label = np.concatenate([np.ones(half), np.zeros(n - half)]).astype(np.float32)
-    ep_j = ep.copy()
+    zi, zj = trajectories[ep, i], trajectories[ep, j]
     cross = round(cross_episode * (n - half)) if E > 1 else 0
-    if cross:  # the last ``cross`` negatives: j from another episode, both steps anywhere
-        ep_j[n - cross:] = (ep[n - cross:] + rng.integers(1, E, size=cross)) % E
-        i[n - cross:], j[n - cross:] = rng.integers(0, L, size=(2, cross))
-    return trajectories[ep, i], trajectories[ep_j, j], label
+    if cross:  # the last ``cross`` negatives: two states of two different episodes
+        zi[n - cross:], zj[n - cross:] = cross_episode_pairs(trajectories, ep[n - cross:], rng)
+    return zi, zj, label
+
+
+def cross_episode_pairs(trajectories: np.ndarray, episodes: np.ndarray, rng: np.random.Generator):
+    """For each of ``episodes`` (indices into (E >= 2, T+1, D) ``trajectories``), a pair: a state of
+    that episode and one of another episode, any steps of each."""
+    E, L, _ = trajectories.shape
+    others = (episodes + rng.integers(1, E, size=len(episodes))) % E
+    ta, tb = rng.integers(0, L, size=(2, len(episodes)))
+    return trajectories[episodes, ta], trajectories[others, tb]
 
 
 class REM:
@@ -196,13 +204,10 @@ class REM:
         """The share of pairs of states from two different episodes (any steps) that REM calls
         reachable: the pairs the planner asks about, between a start and a seen state of another
         episode, which time-based pairs never show it."""
-        E, L, _ = trajectories.shape
-        if E < 2:
+        if len(trajectories) < 2:
             raise ValueError("pairs from two different episodes need at least two episodes")
-        a = rng.integers(0, E, size=n)
-        b = (a + rng.integers(1, E, size=n)) % E
-        ta, tb = rng.integers(0, L, size=(2, n))
-        return float((self.reachability(trajectories[a, ta], trajectories[b, tb]) > 0.5).mean())
+        pairs = cross_episode_pairs(trajectories, rng.integers(0, len(trajectories), size=n), rng)
+        return float((self.reachability(*pairs) > 0.5).mean())
 
     def accuracy(self, trajectories: np.ndarray, rng: np.random.Generator, n: int = 2048) -> float:
         return self.pair_scores(trajectories, rng, n)["accuracy"]
