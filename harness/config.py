@@ -290,7 +290,9 @@ def config_from_dict(data: dict) -> RunConfig:
     if isinstance(drm, dict) and "robot_keypoint" not in drm:  # ... and its robot latent was z^{ro,m} alone
         drm = data["drm"] = {**drm, "robot_keypoint": False}
     if isinstance(drm, dict) and "anneal" not in drm:  # ... and annealed over SPACE's lengths, whatever the budget
-        data["drm"] = {**drm, "anneal": "absolute"}
+        drm = data["drm"] = {**drm, "anneal": "absolute"}
+    if isinstance(drm, dict) and "hold_unseen_objects" not in drm:  # ... and read every frame on its own
+        data["drm"] = {**drm, "hold_unseen_objects": False}
     curiosity = data.get("curiosity")
     if isinstance(curiosity, dict) and "reset_each_episode" not in curiosity:  # ... and cleared its memory each episode
         data["curiosity"] = {**curiosity, "reset_each_episode": True}

@@ -115,6 +115,10 @@ class REPlanNoDRM(REPlan):
         """The VAE's posterior means."""
         return self.vae.encode_images(images)
 
+    def encode_step(self, observations: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """Frame by frame: the VAE's latent has no object part to hold."""
+        return self.encode(observations)
+
     def diagnose(self, envs, config, images, figures):
         """RIG's VAE measurements, then REM's pair accuracy on fresh episodes of the trained policy."""
         scores = vae_diagnostics(self.vae, self.spec.n_objects, envs, config, figures)

@@ -3,6 +3,13 @@
 - Representation: DRM (Sec. III-A) trained on random-exploration images, then frozen; which cells
   are objects is then learned from their appearance (``DRM.fit_object_appearance``); the state
   latent is ``DRM.state_latent`` (z^{ro,m} and each object's z^{obj,where}).
+- Objects under the hand (``drm.hold_unseen_objects``, default on; not in the paper): the camera
+  looks down on the arm, so the hand hides the object it pushes, and a frame that does not show
+  the object has no cell on it. Through the steps of an episode (``encode_step``) an object that
+  DRM does not see in a frame (``DRM.state_latent_seen``) keeps the z^where of the last frame it
+  did; the first frame of an episode, goal images and the seen-state pool are read frame by frame.
+  Each epoch logs ``charts/objects_held_share``: the encoded steps (and objects) held since the
+  last epoch's, training and any evaluation together.
 - Planning (Eq. 8-9): at the start of each of the N+1 segments of t_n = T/(N+1) steps, CEM plans
   the remaining subgoals from the current latent to the goal latent with REM's reachability; the
   policy pursues the first one; the last segment pursues the goal itself. Candidate subgoals are
@@ -118,6 +125,7 @@ class REPlan(PursuesSubgoals, Method):
         self.frozen = False
         self.latent_scale = np.ones(self.latent_dim, dtype=np.float32)  # set when DRM is frozen
         self.subgoal_weights = self._subgoal_weights()
+        self._held_counts = np.zeros(2, dtype=np.int64)  # (objects held, objects encoded): held_metrics
 
     # -- hooks the ablations (replan/ablations.py) override ------------------------------------------
     def _init_representation(self) -> None:
@@ -302,10 +310,35 @@ class REPlan(PursuesSubgoals, Method):
     @torch.no_grad()
     def encode(self, images: np.ndarray) -> np.ndarray:
         """DRM's state latent of uint8 images, times ``latent_scale``."""
-        chunks = []
+        return self._encode_seen(images)[0]
+
+    @torch.no_grad()
+    def _encode_seen(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``encode`` and whether DRM sees each object in each image (B, n_objects)."""
+        latents, seen = [], []
         for i in range(0, len(images), ENCODE_BATCH):
-            chunks.append(self.drm.state_latent(images_to_tensor(images[i: i + ENCODE_BATCH]), self.spec.n_objects).numpy())
-        return (np.concatenate(chunks) * self.latent_scale).astype(np.float32)
+            z, s = self.drm.state_latent_seen(images_to_tensor(images[i: i + ENCODE_BATCH]), self.spec.n_objects)
+            latents.append(z.numpy())
+            seen.append(s.numpy())
+        return (np.concatenate(latents) * self.latent_scale).astype(np.float32), np.concatenate(seen)
+
+    def encode_step(self, observations: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """``encode``, with each object DRM does not see in a frame kept where it was a step before
+        (``drm.hold_unseen_objects``; the module docstring)."""
+        if not self.config.drm.hold_unseen_objects or not self.spec.n_objects:
+            return self.encode(observations)
+        z, seen = self._encode_seen(observations)
+        objects = [part for name, part in self.latent_parts().items() if name.startswith("object")]
+        for i, part in enumerate(objects):
+            z[~seen[:, i], part] = previous[~seen[:, i], part]
+        self._held_counts += (int((~seen).sum()), seen.size)
+        return z
+
+    def held_metrics(self) -> dict[str, float]:
+        """``charts/objects_held_share`` since the last call, then counting starts again."""
+        held, encoded = self._held_counts
+        self._held_counts = np.zeros(2, dtype=np.int64)
+        return {"charts/objects_held_share": float(held / encoded)} if encoded else {}
 
     def drm_latent(self, latent: np.ndarray) -> np.ndarray:
         """A latent of ``encode`` (or a planned subgoal) back in DRM's own units, for decoding."""
@@ -391,6 +424,7 @@ class REPlan(PursuesSubgoals, Method):
             metrics.update(self._train_curiosity_rem(buffer, trajectories, rng))
         metrics.update(self.relabelled_updates(buffer, rng, self.td3.train))
         metrics.update(self.plan_metrics())  # this epoch's plans and subgoals
+        metrics.update(self.held_metrics())
         return metrics
 
     def diagnose(self, envs, config, images, figures):

@@ -73,6 +73,14 @@ robot parts the robot mask misses (the dark links), so the most present cell is 
 object; the present cells' z^what are clustered and the clusters away from the robot mask are
 the objects. ``state_latent`` takes the present object-like cells first.
 
+When DRM sees an object (``seen_objects``, ours, not the paper's): under the top-down camera the
+hand covers the object it pushes, and a frame in which the object is hidden, or only a sliver of
+it shows, has no cell that draws it, so the chosen cell's z^where is wherever some other cell lies.
+A chosen cell is *seen* when it is present (z^pres > 0.5) and its z^what lies within the object
+prototypes' ``seen_what_quantile`` of the distances from the present object cells of the
+appearance fit to their prototype (``object_what_radius``, fitted with the prototypes). REPlan
+holds an unseen object's last seen z^where (``hold_unseen_objects``, ``replan/agent.py``).
+
 Why discovery depends on the draw: in the warm-ups the 4 x 4 grid's boxes cover only a small
 part of a small object such as the puck, so whether a glimpse learns the object before the cells
 must pay for themselves is left to chance, and what keeps the glimpse code alive in the warm-up
@@ -154,6 +162,11 @@ class DRMConfig:
     # 0.17-0.33 over diagnose's robot sweep); the centroid is a position, so its distances do
     # (docs/results.md, "The robot latent")
     robot_keypoint: bool = True
+    # through the steps of an episode, an object DRM does not see in a frame (``seen_objects``:
+    # hidden under the hand) keeps the z^where it had when last seen (ours, not the paper's; the
+    # module docstring and ``REPlan.encode_step``); False: every frame's latent on its own
+    hold_unseen_objects: bool = True
+    seen_what_quantile: float = 1.0  # of the object cells' z^what distances to their prototype (1: the farthest)
     # "budget": the annealing lengths shrink to fit the DRM's training steps (the module docstring);
     # "absolute": SPACE's lengths as given, whatever the budget
     anneal: str = "budget"
@@ -161,6 +174,8 @@ class DRMConfig:
     def __post_init__(self):
         if self.anneal not in ANNEAL_MODES:
             raise ConfigError(f"drm.anneal must be one of {', '.join(ANNEAL_MODES)}, got {self.anneal!r}")
+        if not 0.0 < self.seen_what_quantile <= 1.0:
+            raise ConfigError(f"drm.seen_what_quantile is a quantile, above 0 and at most 1, got {self.seen_what_quantile!r}")
 
     @property
     def grid(self) -> int:
@@ -242,10 +257,14 @@ class DRM(nn.Module):
         # appearance prototypes of the cells (fit_object_appearance): which cells are objects
         self.register_buffer("what_prototypes", torch.zeros(c.what_clusters, c.z_what))
         self.register_buffer("prototype_is_object", torch.zeros(c.what_clusters, dtype=torch.bool))
+        # an object cell's z^what within this distance of an object prototype is the object seen
+        self.register_buffer("object_what_radius", torch.tensor(math.inf))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # checkpoints written before ``restarts`` existed had none: no restart had happened
         state_dict.setdefault(prefix + "restarts", torch.zeros((), dtype=torch.long))
+        # ... and before ``object_what_radius``: every present object-like cell counts as seen
+        state_dict.setdefault(prefix + "object_what_radius", torch.tensor(math.inf))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
@@ -484,6 +503,7 @@ class DRM(nn.Module):
         k = self.config.what_clusters
         is_object = torch.zeros(k, dtype=torch.bool)
         if len(what) < k:  # (almost) no cell on: nothing to tell apart
+            self.object_what_radius.fill_(math.inf)
             self.what_prototypes.zero_()
             self.prototype_is_object.copy_(is_object)
             return {"object_prototypes": 0.0}
@@ -492,7 +512,14 @@ class DRM(nn.Module):
             is_object[j] = bool(near[labels.labels_ == j].mean() < self.config.object_max_near_robot)
         self.what_prototypes.copy_(torch.as_tensor(labels.cluster_centers_, dtype=torch.float32))
         self.prototype_is_object.copy_(is_object)
-        return {"object_prototypes": float(is_object.sum())}
+        metrics = {"object_prototypes": float(is_object.sum())}
+        on_object = is_object.numpy()[labels.labels_]
+        self.object_what_radius.fill_(math.inf)
+        if on_object.any():  # how far an object cell's look strays from its prototype when it is seen
+            spread = np.linalg.norm(what - labels.cluster_centers_[labels.labels_], axis=1)[on_object]
+            metrics["object_what_radius"] = float(np.quantile(spread, self.config.seen_what_quantile))
+            self.object_what_radius.fill_(metrics["object_what_radius"])
+        return metrics
 
     @torch.no_grad()
     def state_latent(self, images: torch.Tensor, n_objects: int) -> torch.Tensor:
@@ -508,17 +535,28 @@ class DRM(nn.Module):
         their place in the grid's raster order, not tracked, so with several objects two can swap
         slots when they cross a row; with one object (the pushers) there is nothing to swap.
         """
+        return self.state_latent_seen(images, n_objects)[0]
+
+    @torch.no_grad()
+    def state_latent_seen(self, images: torch.Tensor, n_objects: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``state_latent`` and, per frame and object, whether DRM sees the object (B, n_objects
+        bool): its chosen cell is present and looks like an object (the module docstring)."""
         self.eval()
-        parts = []
+        parts, seen = [], torch.ones(len(images), n_objects, dtype=torch.bool)
         if self.config.robot_branch:  # without it, the objects' z^where alone
             ro_mu, _ = self.ro_encoder(images)
             parts.append(ro_mu[..., : self.config.z_ro_mask])
             if self.config.robot_keypoint:
                 parts.append(self.robot_keypoint(parts[-1]))
         if n_objects > 0:
-            cells, where = self._object_cells(images, n_objects)
+            pres_logit, where, what = self.cell_latents(images)
+            cells = self._choose_cells(pres_logit, what, n_objects)
             parts.append(torch.gather(where[..., 2:], 1, cells.unsqueeze(-1).expand(-1, -1, 2)).flatten(1))
-        return torch.cat(parts, dim=1)
+            if self.prototype_is_object.any():  # with no object found there is nothing to see
+                chosen_what = torch.gather(what, 1, cells.unsqueeze(-1).expand(-1, -1, what.shape[-1]))
+                look = torch.cdist(chosen_what, self.what_prototypes[self.prototype_is_object].expand(len(what), -1, -1))
+                seen = (torch.gather(pres_logit, 1, cells) > 0) & (look.min(-1).values <= self.object_what_radius)
+        return torch.cat(parts, dim=1), seen
 
     @property
     def robot_latent_dim(self) -> int:
@@ -539,10 +577,13 @@ class DRM(nn.Module):
     def _object_cells(self, images: torch.Tensor, n_objects: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The indices (B, n_objects, raster order) of the cells taken as the objects, and every cell's z^where."""
         pres_logit, where, what = self.cell_latents(images)
+        return self._choose_cells(pres_logit, what, n_objects), where
+
+    def _choose_cells(self, pres_logit: torch.Tensor, what: torch.Tensor, n_objects: int) -> torch.Tensor:
         # |logit| <= 8.8: present object-like cells first, then the other present ones, then the
         # absent (an absent cell draws nothing, so its z^where says nothing, whatever its look)
         score = pres_logit + 20.0 * self._object_like(what) * (pres_logit > 0)
-        return torch.topk(score, n_objects, dim=1).indices.sort(dim=1).values, where
+        return torch.topk(score, n_objects, dim=1).indices.sort(dim=1).values
 
     @torch.no_grad()
     def object_cells(self, images: torch.Tensor, n_objects: int) -> torch.Tensor:

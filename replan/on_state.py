@@ -60,6 +60,10 @@ class REPlanOnState(REPlan):
         """The standardised positions of state vectors, times ``latent_scale``."""
         return (self.true_state.encode(images) * self.latent_scale).astype(np.float32)
 
+    def encode_step(self, observations: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """Step by step as frame by frame: the true state hides no object."""
+        return self.encode(observations)
+
     def diagnose(self, envs, config, images, figures):
         """REM's pair accuracies on fresh episodes, and how the reward splits into robot and objects."""
         episodes = min(POLICY_EPISODES, config.budget.diagnose_episodes)

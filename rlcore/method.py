@@ -87,6 +87,12 @@ class Method(ABC):
     def encode(self, images: np.ndarray) -> np.ndarray:
         """uint8 (B, H, W, 3) -> float32 (B, latent_dim)."""
 
+    def encode_step(self, observations: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """The latents (N, latent_dim) after an env step, given the same episodes' latents one step
+        before (``previous``): ``encode`` of the observations alone by default; a method whose
+        latent carries over what a frame cannot show (REPlan's objects under the hand) overrides it."""
+        return self.encode(observations)
+
     @abstractmethod
     def start_episodes(self, z: np.ndarray, z_goal: np.ndarray, explore: bool) -> None:
         """New episodes begin in every environment: first latents and goal latents, (N, D) each."""

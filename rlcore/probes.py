@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlcore.exploration import StickyRandomActions
+from rlcore.exploration import PolicyRandomActions, StickyRandomActions
 from rlcore.rollouts import run_episodes
 
 DIAGNOSE_SEED = 12345  # the held-out episodes every method's diagnostics (and transfer) measure on
@@ -20,31 +20,72 @@ POLICY_EPISODES = 4  # fresh episodes of the trained policy for REM's accuracy a
 
 
 def collect_labelled(env, episodes: int, seed: int, every: int | None = None) -> dict[str, np.ndarray]:
-    """Random-exploration images with their robot/object masks, object positions and each goal
-    object's visible pixel count, every ``every`` steps (default: 10 frames an episode), and the
-    episode each frame comes from."""
-    labels = env.unwrapped.segmentation_labels
+    """Random-exploration images with their robot/object masks, object positions, the end
+    effector's planar position and each goal object's visible pixel count, every ``every`` steps
+    (default: 10 frames an episode), and the episode each frame comes from."""
     scene = env.unwrapped.scene
     every = every or max(1, scene.horizon // 10)
-    goal_objects = [n for n in scene.goal_targets if n != "ee"]
     policy = StickyRandomActions(1, env.action_space.shape[0], np.random.default_rng(seed))
-    images, robot, objects, pixels, xy, episode_of = [], [], [], [], [], []
+    frames = _LabelledFrames(env.unwrapped)
     for episode in range(episodes):
         env.reset(seed=seed * 10_000 + episode)
         for t in range(scene.horizon):
             if t % every == 0:
-                seg = env.unwrapped.render_segmentation()
-                images.append(env.unwrapped.render_rgb())
-                robot.append(seg == labels["robot"])
-                objects.append(np.isin(seg, [labels[n] for n in goal_objects]))
-                pixels.append([int((seg == labels[n]).sum()) for n in goal_objects])
-                xy.append([env.unwrapped.object_position(n)[:2] for n in goal_objects])
-                episode_of.append(episode)
+                frames.add(episode)
             env.step(policy()[0])
-    return {"images": np.stack(images), "robot": np.stack(robot), "objects": np.stack(objects),
-            "object_pixels": np.asarray(pixels, dtype=np.int64).reshape(len(images), len(goal_objects)),
-            "object_xy": np.asarray(xy, dtype=np.float64).reshape(len(images), -1),
-            "episode": np.asarray(episode_of)}
+    return frames.arrays()
+
+
+def collect_labelled_policy(envs, method, episodes: int, seed: int, config, every: int = 1) -> dict[str, np.ndarray]:
+    """``collect_labelled``'s labelled frames from fresh episodes of a trained method acting as in
+    training (its exploration noise and the run's random actions, ``config.random_action_*``), on
+    a one-environment vector env, every ``every`` steps (default: all); seeds ``seed + e``."""
+    env = envs.envs[0].unwrapped
+    horizon = env.scene.horizon
+    rng = np.random.default_rng(seed)
+    frames = _LabelledFrames(env)
+    with method.seeded_acting(seed):
+        for episode in range(episodes):
+            obs, _ = envs.reset(seed=[seed + episode])
+            z = method.encode(obs["observation"])
+            method.start_episodes(z, method.encode(np.stack(envs.get_attr("goal_observation"))), True)
+            randomise = PolicyRandomActions(config.random_action_scheme, config.random_action_p, 1, rng,
+                                            config.random_action_hold)
+            for t in range(horizon):
+                if t % every == 0:
+                    frames.add(episode)
+                action, _ = method.act(z, t, True, rng)
+                obs, *_ = envs.step(randomise(action))
+                z = method.encode_step(obs["observation"], z)
+    return frames.arrays()
+
+
+class _LabelledFrames:
+    """The frames of ``collect_labelled*`` with their ground truth, gathered one at a time."""
+
+    def __init__(self, env):
+        self.env, self.labels = env, env.segmentation_labels
+        self.goal_objects = [n for n in env.scene.goal_targets if n != "ee"]
+        self.columns = {k: [] for k in ("images", "robot", "objects", "object_pixels", "object_xy", "ee_xy", "episode")}
+
+    def add(self, episode: int) -> None:
+        env, labels, c = self.env, self.labels, self.columns
+        seg = env.render_segmentation()
+        c["images"].append(env.render_rgb())
+        c["robot"].append(seg == labels["robot"])
+        c["objects"].append(np.isin(seg, [labels[n] for n in self.goal_objects]))
+        c["object_pixels"].append([int((seg == labels[n]).sum()) for n in self.goal_objects])
+        c["object_xy"].append([env.object_position(n)[:2] for n in self.goal_objects])
+        c["ee_xy"].append(env.ee_position()[:2])
+        c["episode"].append(episode)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        c, n, k = self.columns, len(self.columns["images"]), len(self.goal_objects)
+        return {"images": np.stack(c["images"]), "robot": np.stack(c["robot"]), "objects": np.stack(c["objects"]),
+                "object_pixels": np.asarray(c["object_pixels"], dtype=np.int64).reshape(n, k),
+                "object_xy": np.asarray(c["object_xy"], dtype=np.float64).reshape(n, -1),
+                "ee_xy": np.asarray(c["ee_xy"], dtype=np.float64).reshape(n, 2),
+                "episode": np.asarray(c["episode"])}
 
 
 def object_position_scores(features: np.ndarray, data: dict[str, np.ndarray]) -> dict[str, float]:

@@ -1,7 +1,8 @@
 """The episode loop every method is driven through: N environments of a gymnasium VectorEnv, one
 batch of episodes at a time, each step encoded by the method, acted on and stored as latents.
 
-``run_episodes`` is Algorithm 1's inner loop (lines 5-14): the method encodes each image, picks
+``run_episodes`` is Algorithm 1's inner loop (lines 5-14): the method encodes each image (after
+a step with ``encode_step``, which may carry over what the frame cannot show), picks
 an action and the goal it pursues (a subgoal for the planning methods), and computes its
 intrinsic bonus, and hears when the episodes end (``end_episodes``); with ``explore`` the run's
 random actions replace a share of the policy's (``rlcore/exploration.py``: epsilon-random as
@@ -68,7 +69,7 @@ def run_episodes(envs, method: Method, seeds: list[int], horizon: int, *, explor
             obs, _, _, _, info = envs.step(action)
         achieved.append(obs["achieved_goal"])
         with timer.stage("encode"):
-            z = method.encode(obs["observation"])
+            z = method.encode_step(obs["observation"], z)
         with timer.stage("curiosity"):
             bonus.append(method.bonus(z) if explore else np.zeros(len(z), dtype=np.float32))
         latents.append(z)

@@ -647,12 +647,82 @@ def test_object_appearance_is_clustered_over_present_cells_so_absent_look_alikes
         return SimpleNamespace(z_what=what, z_pres=pres, mask_cells=cells, mask_robot=robot)
 
     monkeypatch.setattr(drm, "encode", encode)
-    assert drm.fit_object_appearance(torch.zeros(40, 3, 32, 32)) == {"object_prototypes": 1.0}
+    metrics = drm.fit_object_appearance(torch.zeros(40, 3, 32, 32))
+    assert metrics["object_prototypes"] == 1.0
+    # seen means looking like the object: the farthest of the 40 object cells from its prototype
+    assert 0.1 < metrics["object_what_radius"] < 1.0
+    assert float(drm.object_what_radius) == pytest.approx(metrics["object_what_radius"])
     object_prototype = int(drm.prototype_is_object.nonzero()[0, 0])
     assert drm.what_prototypes[object_prototype].mean() > 2.5, "the object's look, not the link's"
     monkeypatch.setattr(drm, "encode", lambda images: SimpleNamespace(**{**vars(encode(images)),
                                                                           "z_pres": torch.zeros(len(images), 4)}))
     assert drm.fit_object_appearance(torch.zeros(40, 3, 32, 32)) == {"object_prototypes": 0.0}  # no cell on
+    assert drm.object_what_radius == float("inf")
+
+
+def _drm_seeing(looks: list[str], size: int = 32):
+    """A 2 x 2-cell DRM (``size`` px images) whose encoder gives, for image i, cell 0 at x = i / 10 with ``looks[i]``:
+    "object" (present, the object's look), "stranger" (present, a look no object cell had) or
+    "absent"; the other cells are absent and look like the robot's links."""
+    from replan.drm import DRM, DRMConfig
+
+    drm = DRM(DRMConfig(image_size=size, cell_px=size // 2, glimpse_px=8, what_clusters=2)).eval()
+    z = drm.config.z_what
+    drm.what_prototypes.copy_(torch.stack([torch.full((z,), 3.0), torch.full((z,), -3.0)]))
+    drm.prototype_is_object.copy_(torch.tensor([True, False]))
+    drm.object_what_radius.fill_(1.0)
+
+    def cell_latents(images):
+        B = len(images)
+        pres = torch.full((B, 4), -5.0)
+        where = torch.zeros(B, 4, 4)
+        what = torch.full((B, 4, z), -3.0)
+        for i, look in enumerate(looks[:B]):
+            where[i, 0, 2] = i / 10
+            pres[i, 0] = -4.0 if look == "absent" else 5.0
+            what[i, 0] = 3.0 if look != "stranger" else 0.0
+        return pres, where, what
+
+    drm.cell_latents = cell_latents
+    return drm
+
+
+def test_drm_sees_an_object_when_its_cell_is_present_and_looks_like_an_object():
+    drm = _drm_seeing(["object", "absent", "stranger"])
+    latent, seen = drm.state_latent_seen(torch.zeros(3, 3, 32, 32), 1)
+    assert seen[:, 0].tolist() == [True, False, False]
+    torch.testing.assert_close(latent, drm.state_latent(torch.zeros(3, 3, 32, 32), 1))
+    drm.prototype_is_object.zero_()  # no object found: nothing to see or to hold
+    assert drm.state_latent_seen(torch.zeros(3, 3, 32, 32), 1)[1].all()
+
+
+@pytest.mark.parametrize("hold", [True, False])
+def test_replan_holds_an_object_it_does_not_see_where_it_was_a_step_before(hold):
+    """Three environments step together: in the first DRM sees the object, in the second the cell
+    is absent (the hand over the object), in the third it looks like no object cell did."""
+    import dataclasses
+
+    from harness.config import build_config
+    from harness.train import env_spec
+    from sims.tasks import load_task
+
+    config = build_config("replan", "push", "pybullet", 0, "smoke")
+    config = dataclasses.replace(config, drm=dataclasses.replace(config.drm, hold_unseen_objects=hold))
+    method = make_method(config, env_spec(load_task("push"), config))
+    method.drm = _drm_seeing(["object", "absent", "stranger"], size=64)
+    method.latent_scale = np.full(method.latent_dim, 2.0, dtype=np.float32)
+    images = np.zeros((3, 64, 64, 3), dtype=np.uint8)
+    previous = np.full((3, method.latent_dim), 7.0, dtype=np.float32)
+    z = method.encode_step(images, previous)
+    fresh = method.encode(images)
+    objects = method.latent_parts()["object0"]
+    assert fresh[:, objects.start].tolist() == pytest.approx([0.0, 0.2, 0.4])  # frame by frame: 2 x (i / 10)
+    expected = fresh.copy()
+    if hold:
+        expected[1:, objects] = 7.0
+    np.testing.assert_array_equal(z, expected)  # the robot part is always the frame's own
+    assert method.held_metrics() == ({"charts/objects_held_share": pytest.approx(2 / 3)} if hold else {})
+    assert method.held_metrics() == {}, "counting starts again"
 
 
 def test_position_probe_ignores_a_few_wrong_frames_but_counts_them():
@@ -1013,3 +1083,35 @@ def test_replan_keeps_its_training_attempts_only_when_it_learns_from_them_and_ch
     restored = method(0.5)
     restored.load_state_dict(own.state_dict())
     assert [a.tolist() for a in restored.attempts] == [a.tolist() for a in own.attempts]
+
+
+def test_policy_frames_are_labelled_like_the_random_ones_and_driven_by_the_method():
+    from contextlib import nullcontext
+    from types import SimpleNamespace
+
+    import sims
+    from rlcore.probes import collect_labelled, collect_labelled_policy
+
+    class PushesForward:  # the Method calls collect_labelled_policy makes, acting on nothing but t
+        seeded_acting = staticmethod(lambda seed: nullcontext())
+        encode = staticmethod(lambda observations: np.zeros((len(observations), 1), dtype=np.float32))
+
+        def start_episodes(self, z, z_goal, explore):
+            self.started = getattr(self, "started", 0) + 1
+
+        def act(self, z, t, explore, rng):
+            return np.array([[1.0, 0.0]], dtype=np.float32), None
+
+    method = PushesForward()
+    envs = sims.make_vector("push", "pybullet", 1, obs_mode="rgb")
+    config = SimpleNamespace(random_action_scheme="sticky", random_action_p=0.0, random_action_hold=(5, 14))
+    try:
+        data = collect_labelled_policy(envs, method, 2, seed=5, config=config, every=25)
+        random = collect_labelled(envs.envs[0], 1, seed=5, every=25)
+    finally:
+        envs.close()
+    assert method.started == 2 and len(data["images"]) == 8 and data["episode"].tolist() == [0] * 4 + [1] * 4
+    assert set(data) == set(random) and all(data[k].shape[1:] == random[k].shape[1:] for k in data)
+    x = data["ee_xy"][:4, 0]  # the method's +x: from the start to the workspace's edge (0.15 m) and held there
+    assert x[0] < -0.2 and np.allclose(x[1:], 0.15, atol=0.005)
+    assert (data["object_pixels"] == data["objects"].sum((1, 2))[:, None]).all()  # one goal object: its own pixels
