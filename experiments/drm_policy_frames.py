@@ -18,6 +18,11 @@ pixel of it in the segmentation) and where it shows in full (at least ``--full-p
 it has when nothing hides it); the share of frames where it shows; the chosen cell's hit rate;
 and the same error binned by the end effector's planar distance to the object.
 
+``policy (held)`` rows read the same policy frames as REPlan's episodes do, step by step
+(``encode_step``): an object DRM does not see in a frame keeps its last seen z^where
+(``drm.hold_unseen_objects``). A run from before that option has no appearance radius; its
+appearance is fitted again on 512 of its exploration images, as a new run's is.
+
 With ``--finetune-steps S`` a copy of the run's DRM trains S more steps on the run's exploration
 images mixed with the frames of further policy episodes (``--finetune-episodes``, their own seeds,
 never the measured ones; ``--policy-share`` of each batch), its object appearance is fitted again
@@ -42,7 +47,9 @@ import sys
 
 import numpy as np
 
+from harness.run_folder import RunFolder
 from harness.train import load_trained, make_envs
+from replan.diagnostics import held_object_latents
 from replan.drm import train_drm
 from rlcore.conv import images_to_tensor
 from rlcore.probes import (
@@ -68,13 +75,16 @@ def object_latents(method, images: np.ndarray, batch: int = 128) -> np.ndarray:
 
 
 def measure(method, random: dict, policy: dict, full_px: float) -> list[dict]:
-    """Rows of scores for the random and the policy frames, all and per distance bin."""
-    fit = np.r_[random["episode"] % 2 == 0, np.zeros(len(policy["images"]), dtype=bool)]
-    features = np.concatenate([object_latents(method, random["images"]), object_latents(method, policy["images"])])
-    targets = np.concatenate([random["object_xy"], policy["object_xy"]])
+    """Rows of scores for the random and the policy frames (each frame on its own, and held), all
+    and per distance bin."""
+    fit = np.r_[random["episode"] % 2 == 0, np.zeros(2 * len(policy["images"]), dtype=bool)]
+    features = np.concatenate([object_latents(method, random["images"]), object_latents(method, policy["images"]),
+                               held_object_latents(method, policy)])
+    targets = np.concatenate([random["object_xy"], policy["object_xy"], policy["object_xy"]])
     full = full_px * np.median(random["object_pixels"][random["object_pixels"].min(1) > 0], axis=0)
     rows = []
-    for frames, data, offset in (("random", random, 0), ("policy", policy, len(random["images"]))):
+    for frames, data, offset in (("random", random, 0), ("policy", policy, len(random["images"])),
+                                 ("policy (held)", policy, len(random["images"]) + len(policy["images"]))):
         own = np.zeros(len(fit), dtype=bool)
         own[offset: offset + len(data["images"])] = True
         if frames == "random":
@@ -106,8 +116,6 @@ def measure(method, random: dict, policy: dict, full_px: float) -> list[dict]:
 
 def finetuned(method, config, scene, run: str, steps: int, episodes: int, policy_share: float):
     """A copy of the method whose DRM trained ``steps`` more on exploration and policy images."""
-    from harness.run_folder import RunFolder
-
     exploration = np.load(RunFolder(run).path / "exploration.npz")["images"]
     envs = make_envs(dataclasses.replace(config, num_envs=1), scene)
     try:
@@ -155,6 +163,12 @@ def main() -> None:
             policy = collect_labelled_policy(envs, method, args.episodes, POLICY_SEED, config, every=1)
         finally:
             envs.close()
+        if not np.isfinite(float(method.drm.object_what_radius)):  # a run from before the appearance radius
+            exploration = np.load(RunFolder(run).path / "exploration.npz")["images"]
+            sample = exploration[np.random.default_rng(0).choice(len(exploration), 512, replace=False)]
+            method.drm.fit_object_appearance(images_to_tensor(sample))
+        method.config = dataclasses.replace(method.config,
+                                            drm=dataclasses.replace(method.config.drm, hold_unseen_objects=True))
         drms = [("run", method)]
         if args.finetune_steps:
             drms.append((f"finetuned {args.finetune_steps}", finetuned(method, config, scene, run, args.finetune_steps,

@@ -17,6 +17,12 @@ DRM, on held-out random-exploration images:
 Consistency with the physical state (Fig. 5: Spearman's rho of latent against physical distance
 over the sweeps of ``rlcore/consistency.py``) and REM's heatmap (Fig. 6).
 
+DRM on the policy's own frames (``policy_frame_scores``): fresh episodes of the policy acting as in
+training, every step labelled; the object position read by the random frames' probe, frame by
+frame and as REPlan's episodes read it (``drm.hold_unseen_objects``), and the share of frames in
+which the object shows. The policy pushes, so its hand covers the object far more often than
+random exploration's does.
+
 REM and the planner, on fresh episodes of the trained policy: REM's pair accuracy (positives
 within k steps, negatives beyond 2k, as it was trained) and the share of pairs it calls reachable,
 the same accuracy on fresh episodes of the policy acting as in training (exploration noise and
@@ -37,7 +43,9 @@ from rlcore.probes import (
     POLICY_EPISODES,
     cell_hit_rate,
     collect_labelled,
+    collect_labelled_policy,
     iou,
+    linear_probe_error,
     object_position_scores,
     policy_rollouts,
 )
@@ -69,6 +77,43 @@ def drm_scores(drm: DRM, data: dict[str, np.ndarray], n_objects: int, batch: int
         scores["object_cell_hit_rate"] = cell_hit_rate(where, data["objects"])
         scores["object_cell_hit_rate_top_pres"] = cell_hit_rate(torch.cat(top_present).numpy(), data["objects"])
     return scores
+
+
+def object_columns(method) -> np.ndarray:
+    """The columns of the method's latent that hold the objects' z^where."""
+    return np.r_[tuple(np.arange(p.start, p.stop) for name, p in method.latent_parts().items() if name.startswith("object"))]
+
+
+def held_object_latents(method, data: dict) -> np.ndarray:
+    """The objects' z^where (unscaled) of each episode's frames (``data``: every step, in order,
+    ``data["episode"]`` numbering them) read as REPlan's episodes read them: the first frame on its
+    own, then each with ``encode_step`` from the one before."""
+    columns, latents = object_columns(method), []
+    for episode in np.unique(data["episode"]):
+        images = data["images"][data["episode"] == episode]
+        z = method.encode(images[:1])
+        latents.append(z)
+        for t in range(1, len(images)):
+            z = method.encode_step(images[t: t + 1], z)
+            latents.append(z)
+    return np.concatenate(latents)[:, columns] / method.latent_scale[columns]
+
+
+def policy_frame_scores(method, envs, config, random: dict, seed: int, episodes: int) -> dict[str, float]:
+    """DRM's object position on the frames of fresh episodes of the policy acting as in training,
+    through a linear probe fitted on the labelled random frames ``random``: frame by frame
+    (``object_position_error_policy_m``), as the episodes read it (``..._policy_held_m``), and the
+    share of those frames in which every goal object shows (``object_visible_share_policy``)."""
+    policy = collect_labelled_policy(envs, method, episodes, seed, config)
+    columns = object_columns(method)
+    frame_by_frame = [method.encode(d["images"])[:, columns] / method.latent_scale[columns] for d in (random, policy)]
+    features = np.concatenate([*frame_by_frame, held_object_latents(method, policy)])
+    targets = np.concatenate([random["object_xy"], policy["object_xy"], policy["object_xy"]])
+    block = np.repeat([0, 1, 2], [len(random["images"]), len(policy["images"]), len(policy["images"])])
+    fit, frames, held = block == 0, block == 1, block == 2
+    return {"object_position_error_policy_m": linear_probe_error(features, targets, fit, measure=frames),
+            "object_position_error_policy_held_m": linear_probe_error(features, targets, fit, measure=held),
+            "object_visible_share_policy": float((policy["object_pixels"] > 0).all(1).mean())}
 
 
 def consistency_scores(method, env, seed: int, n: int, figures, reachability=None, metric: str = "rem") -> dict:
@@ -150,6 +195,9 @@ def replan_diagnostics(method, envs, config, images: np.ndarray, figures, seed: 
     scores.update(consistency_scores(method, env, seed, budget.diagnose_grid, figures, reachability, metric))
     scores.update(policy_scores(method, envs, config, seed + 1, min(POLICY_EPISODES, budget.diagnose_episodes), images,
                                 figures))
+    if method.spec.n_objects:
+        scores.update(policy_frame_scores(method, envs, config, data, seed + 3,
+                                          min(POLICY_EPISODES, budget.diagnose_episodes)))
     scores.update(reward_composition(method.pool, method.drm.robot_latent_dim, np.random.default_rng(seed)))
     return scores
 

@@ -174,7 +174,8 @@ def render_pair(env) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = None) -> tuple[dict, dict]:
     """``rlcore.probes.collect_labelled``'s frames (same seeds, actions and frames) of a hybrid env,
     each rendered by both simulators: (the physics simulator's data, the other's). Both share the
-    object positions and episode numbers; only the images, masks and visible pixel counts differ."""
+    object and end-effector positions and episode numbers; only the images, masks and visible
+    pixel counts differ."""
     base = env.unwrapped
     labels, scene = base.segmentation_labels, base.scene
     every = every or max(1, scene.horizon // 10)
@@ -182,7 +183,7 @@ def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = No
     object_ids = [labels[n] for n in goal_objects]
     policy = StickyRandomActions(1, env.action_space.shape[0], np.random.default_rng(seed))
     frames = {"own": [], "other": []}
-    xy, episode_of = [], []
+    xy, ee_xy, episode_of = [], [], []
     for episode in range(episodes):
         env.reset(seed=seed * 10_000 + episode)
         for t in range(scene.horizon):
@@ -191,9 +192,11 @@ def collect_labelled_pairs(env, episodes: int, seed: int, every: int | None = No
                 frames["own"].append((own_rgb, own_seg))
                 frames["other"].append((other_rgb, other_seg))
                 xy.append([base.object_position(n)[:2] for n in goal_objects])
+                ee_xy.append(base.ee_position()[:2])
                 episode_of.append(episode)
             env.step(policy()[0])
     shared = {"object_xy": np.asarray(xy, dtype=np.float64).reshape(len(episode_of), -1),
+              "ee_xy": np.asarray(ee_xy, dtype=np.float64).reshape(len(episode_of), 2),
               "episode": np.asarray(episode_of)}
     data = []
     for key in ("own", "other"):

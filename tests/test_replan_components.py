@@ -1095,6 +1095,7 @@ def test_policy_frames_are_labelled_like_the_random_ones_and_driven_by_the_metho
     class PushesForward:  # the Method calls collect_labelled_policy makes, acting on nothing but t
         seeded_acting = staticmethod(lambda seed: nullcontext())
         encode = staticmethod(lambda observations: np.zeros((len(observations), 1), dtype=np.float32))
+        encode_step = staticmethod(lambda observations, previous: previous + 1)
 
         def start_episodes(self, z, z_goal, explore):
             self.started = getattr(self, "started", 0) + 1

@@ -82,8 +82,9 @@ def test_smoke_run_writes_a_complete_run_folder(tmp_path, sim, capsys):
 
     scores = json.loads((out / "diagnose.json").read_text())
     for key in ("robot_iou", "object_iou", "object_cell_hit_rate", "rem_accuracy_heldout", "rem_heldout_positive_rate",
-                "rem_accuracy_heldout_exploring", "object_visible_share"):
+                "rem_accuracy_heldout_exploring", "object_visible_share", "object_visible_share_policy"):
         assert 0.0 <= scores[key] <= 1.0, key
+    assert scores["object_position_error_policy_m"] >= 0 and scores["object_position_error_policy_held_m"] >= 0
     for key in ("object_distance_spearman", "robot_distance_spearman"):
         assert -1.0 <= scores[key] <= 1.0, key
     assert scores["object_position_error_m"] >= 0 and scores["reconstruction_mse"] > 0
