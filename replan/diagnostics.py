@@ -79,16 +79,11 @@ def drm_scores(drm: DRM, data: dict[str, np.ndarray], n_objects: int, batch: int
     return scores
 
 
-def object_columns(method) -> np.ndarray:
-    """The columns of the method's latent that hold the objects' z^where."""
-    return np.r_[tuple(np.arange(p.start, p.stop) for name, p in method.latent_parts().items() if name.startswith("object"))]
-
-
 def held_object_latents(method, data: dict) -> np.ndarray:
     """The objects' z^where (unscaled) of each episode's frames (``data``: every step, in order,
     ``data["episode"]`` numbering them) read as REPlan's episodes read them: the first frame on its
     own, then each with ``encode_step`` from the one before."""
-    columns, latents = object_columns(method), []
+    columns, latents = method.subgoal_parts()["objects"], []
     for episode in np.unique(data["episode"]):
         images = data["images"][data["episode"] == episode]
         z = method.encode(images[:1])
@@ -105,7 +100,7 @@ def policy_frame_scores(method, envs, config, random: dict, seed: int, episodes:
     (``object_position_error_policy_m``), as the episodes read it (``..._policy_held_m``), and the
     share of those frames in which every goal object shows (``object_visible_share_policy``)."""
     policy = collect_labelled_policy(envs, method, episodes, seed, config)
-    columns = object_columns(method)
+    columns = method.subgoal_parts()["objects"]  # the objects' z^where columns
     frame_by_frame = [method.encode(d["images"])[:, columns] / method.latent_scale[columns] for d in (random, policy)]
     features = np.concatenate([*frame_by_frame, held_object_latents(method, policy)])
     targets = np.concatenate([random["object_xy"], policy["object_xy"], policy["object_xy"]])
